@@ -1,0 +1,10 @@
+"""sb3-meta: meta-reinforcement learning (MAML, E-MAML, RL², E-RL²) for Stable-Baselines3."""
+
+from sb3_meta.common.evaluation import MetaEvalReport, evaluate_meta_policy
+from sb3_meta.version import __version__
+
+__all__ = [
+    "MetaEvalReport",
+    "__version__",
+    "evaluate_meta_policy",
+]

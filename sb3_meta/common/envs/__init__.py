@@ -1,0 +1,1 @@
+"""Tiny task distributions for tests and examples (each follows the task-distribution protocol)."""
