@@ -1,0 +1,172 @@
+"""A Krazy World task: board, start, palette and dynamics, as frozen data separate from episode state."""
+
+from __future__ import annotations
+
+import textwrap
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from krazy_gym.core.tiles import CHAR_TO_TILE, IDENTITY_MOVES, N_TILES, START_CHAR, TILE_CHARS, Tile
+
+#: Cells of wall padding around the board in the stepping arrays, enough for the two-step chess jumps.
+PAD = 2
+MAX_DISPLACEMENT = PAD
+
+Move = tuple[int, int]
+
+
+def check_palette(palette: Iterable[int]) -> tuple[int, ...]:
+    values = tuple(int(p) for p in palette)
+    if sorted(values) != list(range(N_TILES)):
+        raise ValueError(
+            f"palette must be a permutation of the {N_TILES} tile codes 0..{N_TILES - 1}, got {values}"
+        )
+    return values
+
+
+def check_moves(moves: Iterable[Sequence[int]]) -> tuple[Move, ...]:
+    message = f"dynamics must be four (drow, dcol) moves, one per button; got {moves!r}"
+    try:
+        values = tuple((int(drow), int(dcol)) for drow, dcol in moves)
+    except (TypeError, ValueError) as error:
+        raise ValueError(message) from error
+    if len(values) != 4:
+        raise ValueError(message)
+    for move in values:
+        if move == (0, 0) or max(abs(move[0]), abs(move[1])) > MAX_DISPLACEMENT:
+            raise ValueError(
+                f"each move of dynamics must be a non-zero (drow, dcol) with |drow|, |dcol| <= {MAX_DISPLACEMENT}; "
+                f"got {move}"
+            )
+    return values
+
+
+@dataclass(frozen=True, eq=False)
+class KrazyTask:
+    """One Krazy World task: the board at reset, the start cell, the palette and the dynamics.
+
+    :param board: square ``int8`` array of tile codes (:class:`~krazy_gym.Tile`), as at the start of an episode
+    :param start: ``(row, col)`` of the start, a normal tile
+    :param palette: permutation ``P`` of the tile codes; observations show tile ``t`` as ``P[t]``
+    :param moves: the ``(drow, dcol)`` displacement of each of the four buttons
+
+    Teleporters pair in reading order (1st with 2nd, 3rd with 4th, ...). Tasks are immutable, picklable and
+    compare equal when they describe the same board and rules.
+    """
+
+    board: np.ndarray
+    start: tuple[int, int]
+    palette: tuple[int, ...] = tuple(range(N_TILES))
+    moves: tuple[Move, ...] = IDENTITY_MOVES
+    _key: bytes = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        board = np.array(self.board, dtype=np.int8, copy=True)
+        if board.ndim != 2 or board.shape[0] != board.shape[1] or board.shape[0] < 1:
+            raise ValueError(f"board must be a square 2-D array of tile codes, got shape {board.shape}")
+        if board.min() < 0 or board.max() >= N_TILES:
+            raise ValueError(f"board holds codes outside 0..{N_TILES - 1}")
+        board.flags.writeable = False
+        start = (int(self.start[0]), int(self.start[1]))
+        size = board.shape[0]
+        if not (0 <= start[0] < size and 0 <= start[1] < size):
+            raise ValueError(f"start {start} lies outside the {size}x{size} board")
+        if board[start] != Tile.NORMAL:
+            raise ValueError(f"the start {start} must be a normal tile, not {Tile(int(board[start])).name}")
+        if int(np.count_nonzero(board == Tile.TELEPORTER)) % 2:
+            raise ValueError("the board has an odd number of teleporters; they pair in reading order")
+        object.__setattr__(self, "board", board)
+        object.__setattr__(self, "start", start)
+        object.__setattr__(self, "palette", check_palette(self.palette))
+        object.__setattr__(self, "moves", check_moves(self.moves))
+        key = board.tobytes() + bytes([size]) + bytes(np.array(start + self.palette, np.int8).tobytes())
+        object.__setattr__(self, "_key", key + np.array(self.moves, np.int8).tobytes())
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, KrazyTask) and self._key == other._key
+
+    def __hash__(self) -> int:
+        return hash(self._key)
+
+    def __getstate__(self) -> dict:
+        return {
+            "board": np.array(self.board),
+            "start": self.start,
+            "palette": self.palette,
+            "moves": self.moves,
+        }
+
+    def __setstate__(self, state: dict) -> None:
+        for name, value in state.items():
+            object.__setattr__(self, name, value)
+        self.__post_init__()
+
+    @property
+    def size(self) -> int:
+        return int(self.board.shape[0])
+
+    @cached_property
+    def teleporter_pairs(self) -> tuple[tuple[tuple[int, int], tuple[int, int]], ...]:
+        """The teleporter cells, paired in reading order."""
+        cells = [(int(r), int(c)) for r, c in np.argwhere(self.board == Tile.TELEPORTER)]
+        return tuple((cells[i], cells[i + 1]) for i in range(0, len(cells), 2))
+
+    @classmethod
+    def from_ascii(
+        cls,
+        rows: str | Sequence[str],
+        dynamics: Iterable[Sequence[int]] | None = None,
+        palette: Iterable[int] | None = None,
+    ) -> KrazyTask:
+        """Build a task from a text layout (``. # G ~ X L K T E`` and ``A`` for the start).
+
+        :param rows: equal-length strings forming a square board, or one multi-line string
+        :param dynamics: four ``(drow, dcol)`` moves, one per button (default: identity)
+        :param palette: a permutation of the tile codes (default: identity)
+        """
+        if isinstance(rows, str):
+            lines = [line.strip() for line in textwrap.dedent(rows).strip("\n").splitlines()]
+        else:
+            lines = list(rows)
+        lines = [line for line in lines if line]
+        if not lines:
+            raise ValueError("the layout is empty")
+        size = len(lines)
+        board = np.zeros((size, size), dtype=np.int8)
+        starts = []
+        for r, line in enumerate(lines):
+            if len(line) != size:
+                raise ValueError(
+                    f"the layout must be square: row {r} has {len(line)} characters, expected {size} "
+                    f"(one per row of the {size} rows)"
+                )
+            for c, char in enumerate(line):
+                if char == START_CHAR:
+                    starts.append((r, c))
+                elif char in CHAR_TO_TILE:
+                    board[r, c] = CHAR_TO_TILE[char]
+                else:
+                    raise ValueError(
+                        f"unknown character {char!r} at row {r}, column {c}; "
+                        f"use one of {TILE_CHARS!r} or {START_CHAR!r} for the start"
+                    )
+        if len(starts) != 1:
+            found = (
+                "no" if not starts else f"{len(starts)} ({', '.join(f'row {r} col {c}' for r, c in starts)})"
+            )
+            raise ValueError(f"the layout needs exactly one start {START_CHAR!r}, found {found}")
+        return cls(
+            board=board,
+            start=starts[0],
+            palette=tuple(range(N_TILES)) if palette is None else tuple(palette),
+            moves=IDENTITY_MOVES if dynamics is None else tuple(tuple(move) for move in dynamics),  # type: ignore[misc]
+        )
+
+    def to_ascii(self) -> list[str]:
+        """The board as text layout rows (the inverse of :meth:`from_ascii`, palette and dynamics aside)."""
+        rows = [[TILE_CHARS[int(code)] for code in row] for row in self.board]
+        rows[self.start[0]][self.start[1]] = START_CHAR
+        return ["".join(row) for row in rows]

@@ -1,0 +1,156 @@
+"""The Krazy Maze Gymnasium env: a perfect maze per task, found by memory and exploration (paper Sec. 4.2)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from krazy_gym.core.maze import MazeTask, generate_maze
+from krazy_gym.core.observe import paint
+from krazy_gym.core.tiles import Tile
+
+MAZE_DYNAMICS = ("identity", "permute")
+RENDER_TILE_PIXELS = 12
+
+
+def maze_obs_dim(size: int) -> int:
+    return 9 + size * size
+
+
+class KrazyMazeEnv(gym.Env):
+    """Krazy Maze: a ``size`` x ``size`` perfect maze (outer wall included) drawn per task from the task seed.
+
+    The agent starts on a free cell and must reach the goal, 5 to 40 steps away along the maze. Moving into a
+    wall leaves it in place and costs ``wall_penalty``; the goal gives +1 and ends the episode; the env
+    truncates by itself after ``max_episode_steps``. With the defaults the shortest path scores +1 and a
+    uniform-random agent about -2 (the paper: optimum about 1.1, random about -2.2). The paper's own mazes were
+    never published; these follow its description.
+
+    Observation: the 3x3 wall window around the agent (9 bits, row-major), then the one-hot of its cell.
+    Tasks follow the same protocol as :class:`~krazy_gym.KrazyWorldEnv` (``sample_tasks``, ``set_task``,
+    ``get_task``, ``reset(options={"task": ...})``). ``info`` carries ``agent_pos``, and ``is_success`` at the last
+    step of an episode.
+
+    :param size: board side, outer wall included (20 in the paper)
+    :param wall_penalty: cost of a move into a wall
+    :param max_episode_steps: horizon
+    :param dynamics: ``"identity"`` or ``"permute"`` (buttons permuted per task)
+    :param task_seed: seeds the task stream at construction (``reset(seed=...)`` re-seeds it)
+    :param render_mode: ``"rgb_array"`` or ``"ansi"`` (``#`` wall, ``.`` free, ``G`` goal, ``A`` agent)
+    """
+
+    metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
+
+    def __init__(
+        self,
+        size: int = 20,
+        wall_penalty: float = 0.1,
+        max_episode_steps: int = 50,
+        dynamics: str = "identity",
+        task_seed: int | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        if dynamics not in MAZE_DYNAMICS:
+            raise ValueError(f"unknown dynamics {dynamics!r}; choose one of {MAZE_DYNAMICS}")
+        if size < 7:
+            raise ValueError(
+                f"board too small: a maze needs size >= 7 for start-goal paths of 5 steps, got {size}"
+            )
+        if max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"unknown render_mode {render_mode!r}; choose one of {self.metadata['render_modes']}"
+            )
+        self.size = size
+        self.wall_penalty = float(wall_penalty)
+        self.max_episode_steps = max_episode_steps
+        self.dynamics = dynamics
+        self.render_mode = render_mode
+        self.action_space = spaces.Discrete(4)
+        self.observation_space = spaces.Box(0.0, 1.0, (maze_obs_dim(size),), dtype=np.float32)
+        self.window = np.array([dr * size + dc for dr in (-1, 0, 1) for dc in (-1, 0, 1)])
+        if task_seed is not None:
+            self._np_random, self._np_random_seed = gym.utils.seeding.np_random(task_seed)
+        self._fixed_task: MazeTask | None = None
+        self._task: MazeTask | None = None
+
+    def sample_tasks(self, n: int) -> list[MazeTask]:
+        """Draw ``n`` mazes from the env's seeded task stream."""
+        return [generate_maze(self.size, self.np_random, self.dynamics == "permute") for _ in range(int(n))]
+
+    def set_task(self, task: MazeTask | None) -> None:
+        """Fix the maze of every following reset (``None`` unfixes)."""
+        self._fixed_task = None if task is None else self.check_task(task)
+
+    def get_task(self) -> MazeTask | None:
+        return self._fixed_task if self._fixed_task is not None else self._task
+
+    def check_task(self, task: Any) -> MazeTask:
+        if not isinstance(task, MazeTask):
+            raise ValueError(f"expected a MazeTask, got {type(task).__name__}")
+        if task.size != self.size:
+            raise ValueError(
+                f"the maze is {task.size}x{task.size} but this env's is {self.size}x{self.size}; "
+                f"make the env with size={task.size} or draw mazes from this env"
+            )
+        return task
+
+    def next_task(self) -> MazeTask:
+        task = self._fixed_task if self._fixed_task is not None else self.sample_tasks(1)[0]
+        self._task = task
+        return task
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if options and options.get("task") is not None:
+            self.set_task(options["task"])
+        task = self.next_task()
+        self._walls = task.walls.reshape(-1)
+        self._offsets = [dr * self.size + dc for dr, dc in task.moves]
+        self._goal = task.goal[0] * self.size + task.goal[1]
+        self._pos = task.start[0] * self.size + task.start[1]
+        self._steps = 0
+        return self._observe(), {"agent_pos": divmod(self._pos, self.size)}
+
+    def step(self, action):
+        if self._task is None:
+            raise RuntimeError("call reset() before step()")
+        target = self._pos + self._offsets[int(action)]
+        reward = 0.0
+        if self._walls[target]:
+            reward -= self.wall_penalty
+        else:
+            self._pos = target
+        terminated = self._pos == self._goal
+        if terminated:
+            reward += 1.0
+        self._steps += 1
+        truncated = not terminated and self._steps >= self.max_episode_steps
+        info: dict[str, Any] = {"agent_pos": divmod(self._pos, self.size)}
+        if terminated or truncated:
+            info["is_success"] = terminated
+        return self._observe(), reward, terminated, truncated, info
+
+    def _observe(self) -> np.ndarray:
+        obs = np.zeros(self.observation_space.shape, dtype=np.float32)
+        obs[:9] = self._walls[self._pos + self.window]
+        obs[9 + self._pos] = 1.0
+        return obs
+
+    def render(self):
+        if self.render_mode is None or self._task is None:
+            return None
+        codes = np.where(self._task.walls, int(Tile.WALL), int(Tile.NORMAL))
+        codes[self._task.goal] = Tile.GOAL
+        if self.render_mode == "ansi":
+            rows = [
+                ["#" if code == Tile.WALL else "G" if code == Tile.GOAL else "." for code in row]
+                for row in codes
+            ]
+            rows[self._pos // self.size][self._pos % self.size] = "A"
+            return "\n".join("".join(row) for row in rows) + "\n"
+        return paint(codes[None].astype(np.int64), np.array([self._pos]), RENDER_TILE_PIXELS)[0]

@@ -1,0 +1,252 @@
+"""The Krazy World Gymnasium env: a thin shell over :mod:`krazy_gym.core` (spec: krazy_world.md)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from krazy_gym.core.dynamics import Layout, compile_task, step_one, visited_fraction
+from krazy_gym.core.generate import BoardConfig, generate_task
+from krazy_gym.core.observe import (
+    encode_global,
+    encode_image,
+    encode_local_one,
+    global_obs_dim,
+    image_tile_pixels,
+    local_obs_dim,
+    paint,
+)
+from krazy_gym.core.task import KrazyTask
+from krazy_gym.core.tiles import CONSUMABLE, TILE_CHARS, Tile
+
+OBS_MODES = ("local", "global", "image")
+RENDER_TILE_PIXELS = 24
+
+
+class KrazyWorldEnv(gym.Env):
+    """Krazy World (Stadie, Yang et al., Appendix A): a grid of nine tile types whose layout, colours (palette)
+    and controls (dynamics) are re-drawn for every task, so an agent must identify the system to score.
+
+    Tiles: normal, wall (blocks), goal (+1, consumed, the episode goes on), ice (the move repeats until a non-ice
+    tile or a blocked move), death (terminates), lock (blocks until the key is held), key, teleporter (to its
+    partner, paired in reading order) and energy (+``energy_replenish``). Every action costs one energy, blocked
+    ones too; the episode terminates when the energy reaches 0, and truncates after ``max_episode_steps``.
+    Reward per step = goals collected; score = goals per episode.
+
+    Tasks: until a task is fixed with :meth:`set_task` or ``reset(options={"task": task})`` every reset draws a new
+    task from the env's task stream (seeded by ``reset(seed=...)`` or ``task_seed``), so plain RL sees the whole
+    distribution; a fixed task repeats at every reset, and ``set_task(None)`` unfixes it. A task of another
+    board size is refused.
+
+    Observations (``obs_mode``): ``local`` (the paper's): one-hot of the 3x3 window around the agent (row, col,
+    palette code; off the board reads as wall), one-hot of the agent's cell, the has-key bit and
+    ``min(energy / energy_budget, 1)``; ``global``: the same with the whole board instead of the window;
+    ``image``: the board in palette colours, ``ceil(36 / size)`` pixels per tile, the agent drawn as a blue square.
+
+    ``info`` carries ``agent_pos``, ``energy``, ``has_key`` (at reset and every step), ``tiles_entered`` (true codes
+    entered during the step, in order) and ``death_tile`` (every step), and ``episode_stats`` (``goals``,
+    ``death_tile_deaths``, ``tile_types_visited``: the fraction of the non-wall tile types present at reset that
+    the agent entered, its start tile included) at the last step of an episode.
+
+    :param size: board side (10 in the paper)
+    :param obs_mode: ``"local"``, ``"global"`` or ``"image"``
+    :param dynamics: ``"identity"``, ``"permute"`` (buttons permuted per task) or ``"chess"`` (four distinct
+        two-step jumps per task, blocked like any move)
+    :param palette: permute the tile codes the agent sees, per task
+    :param n_goals: goals per board (at Manhattan distance >= ``min_goal_distance`` from the start)
+    :param death_fraction: fraction of the cells that are death tiles (likewise ``ice_fraction``,
+        ``energy_fraction``)
+    :param n_teleporter_pairs: teleporter pairs per board
+    :param lock: an L-shaped wall with a lock closes a corner region holding a goal; a key lies outside it
+    :param energy_budget: energy at the start of an episode
+    :param energy_replenish: energy added by an energy tile (no cap)
+    :param max_episode_steps: the env truncates by itself after this many steps
+    :param task_seed: seeds the task stream at construction (``reset(seed=...)`` re-seeds it)
+    :param render_mode: ``"rgb_array"`` (true colours) or ``"ansi"`` (the layout characters, ``A`` the agent)
+    """
+
+    metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
+
+    def __init__(
+        self,
+        size: int = 10,
+        obs_mode: str = "local",
+        dynamics: str = "permute",
+        palette: bool = True,
+        n_goals: int = 3,
+        death_fraction: float = 0.15,
+        ice_fraction: float = 0.10,
+        energy_fraction: float = 0.10,
+        n_teleporter_pairs: int = 1,
+        lock: bool = True,
+        min_goal_distance: int = 2,
+        energy_budget: int = 12,
+        energy_replenish: int = 8,
+        max_episode_steps: int = 100,
+        task_seed: int | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        if obs_mode not in OBS_MODES:
+            raise ValueError(f"unknown obs_mode {obs_mode!r}; choose one of {OBS_MODES}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"unknown render_mode {render_mode!r}; choose one of {self.metadata['render_modes']}"
+            )
+        for name, value in (("energy_budget", energy_budget), ("max_episode_steps", max_episode_steps)):
+            if value < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}")
+        if energy_replenish < 0:
+            raise ValueError(f"energy_replenish must be >= 0, got {energy_replenish}")
+        self.config = BoardConfig(
+            size=size,
+            n_goals=n_goals,
+            death_fraction=death_fraction,
+            ice_fraction=ice_fraction,
+            energy_fraction=energy_fraction,
+            n_teleporter_pairs=n_teleporter_pairs,
+            lock=lock,
+            min_goal_distance=min_goal_distance,
+            dynamics=dynamics,
+            palette=palette,
+        )
+        self.size = size
+        self.obs_mode = obs_mode
+        self.energy_budget = energy_budget
+        self.energy_replenish = energy_replenish
+        self.max_episode_steps = max_episode_steps
+        self.render_mode = render_mode
+        self.action_space = spaces.Discrete(4)
+        if obs_mode == "image":
+            side = size * image_tile_pixels(size)
+            self.observation_space: spaces.Box = spaces.Box(0, 255, (side, side, 3), dtype=np.uint8)
+        else:
+            dim = local_obs_dim(size) if obs_mode == "local" else global_obs_dim(size)
+            self.observation_space = spaces.Box(0.0, 1.0, (dim,), dtype=np.float32)
+        if task_seed is not None:
+            self._np_random, self._np_random_seed = gym.utils.seeding.np_random(task_seed)
+        self._fixed_task: KrazyTask | None = None
+        self._task: KrazyTask | None = None
+        self._layout: Layout | None = None
+
+    # --- the task-distribution protocol -------------------------------------------------------------------
+    def sample_tasks(self, n: int) -> list[KrazyTask]:
+        """Draw ``n`` tasks from the env's seeded task stream."""
+        return [generate_task(self.config, self.np_random) for _ in range(int(n))]
+
+    def set_task(self, task: KrazyTask | None) -> None:
+        """Fix the task of every following reset (``None`` unfixes: each reset then draws a new task)."""
+        self._fixed_task = None if task is None else self.check_task(task)
+
+    def get_task(self) -> KrazyTask | None:
+        """The fixed task, else the current episode's (``None`` before the first reset)."""
+        return self._fixed_task if self._fixed_task is not None else self._task
+
+    def check_task(self, task: Any) -> KrazyTask:
+        if not isinstance(task, KrazyTask):
+            raise ValueError(f"expected a KrazyTask, got {type(task).__name__}")
+        if task.size != self.size:
+            raise ValueError(
+                f"the task's board is {task.size}x{task.size} but this env's is {self.size}x{self.size}; "
+                f"make the env with size={task.size} or draw tasks from this env"
+            )
+        return task
+
+    def next_task(self) -> tuple[KrazyTask, Layout]:
+        """The task (and its compiled layout) of the next episode: the fixed one, else a new draw."""
+        task = (
+            self._fixed_task if self._fixed_task is not None else generate_task(self.config, self.np_random)
+        )
+        if self._layout is None or task is not self._task:
+            self._layout = compile_task(task)
+        self._task = task
+        return task, self._layout
+
+    # --- Gymnasium API ---------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if options and options.get("task") is not None:
+            self.set_task(options["task"])
+        _, layout = self.next_task()
+        self._board = layout.board.tolist()
+        self._partner = layout.partner.tolist()
+        self._codes = layout.palette[layout.board]
+        self._pos = layout.start
+        self._has_key = False
+        self._energy = self.energy_budget
+        self._steps = 0
+        self._goals = 0
+        self._visited = 1 << int(Tile.NORMAL)
+        return self._observe(), self._info()
+
+    def step(self, action):
+        layout = self._layout
+        if layout is None:
+            raise RuntimeError("call reset() before step()")
+        pos, self._has_key, self._energy, reward, died, entered, final = step_one(
+            self._board,
+            self._partner,
+            int(layout.offsets[int(action)]),
+            self._pos,
+            self._has_key,
+            self._energy,
+            self.energy_replenish,
+        )
+        if final >= 0 and CONSUMABLE[final]:
+            self._codes[pos] = layout.palette[Tile.NORMAL]
+        self._pos = pos
+        self._steps += 1
+        self._goals += reward
+        for code in entered:
+            self._visited |= 1 << code
+        terminated = died or self._energy <= 0
+        truncated = not terminated and self._steps >= self.max_episode_steps
+        info = self._info()
+        info["tiles_entered"] = tuple(entered)
+        info["death_tile"] = died
+        if terminated or truncated:
+            info["episode_stats"] = self.episode_stats(died)
+        return self._observe(), float(reward), terminated, truncated, info
+
+    def episode_stats(self, died: bool) -> dict[str, float]:
+        assert self._layout is not None
+        return {
+            "goals": float(self._goals),
+            "death_tile_deaths": float(died),
+            "tile_types_visited": float(visited_fraction(self._visited, self._layout.present_types)),
+        }
+
+    def _info(self) -> dict[str, Any]:
+        cell = int(self._layout.geometry.padded_to_cell[self._pos])  # type: ignore[union-attr]
+        return {"agent_pos": divmod(cell, self.size), "energy": self._energy, "has_key": self._has_key}
+
+    def _observe(self) -> np.ndarray:
+        geo = self._layout.geometry  # type: ignore[union-attr]
+        if self.obs_mode == "local":
+            return encode_local_one(
+                self._codes, self._pos, self._has_key, self._energy, self.energy_budget, geo
+            )
+        codes = self._codes[None]
+        pos = np.array([self._pos])
+        if self.obs_mode == "image":
+            return encode_image(codes, pos, geo)[0]
+        return encode_global(
+            codes, pos, np.array([self._has_key]), np.array([self._energy]), self.energy_budget, geo
+        )[0]
+
+    def board(self) -> np.ndarray:
+        """The current board (true tile codes; consumed tiles are normal)."""
+        geo = self._layout.geometry  # type: ignore[union-attr]
+        return np.array(self._board, dtype=np.int8)[geo.cell_to_padded].reshape(self.size, self.size)
+
+    def render(self):
+        if self.render_mode is None or self._layout is None:
+            return None
+        cell = int(self._layout.geometry.padded_to_cell[self._pos])
+        if self.render_mode == "ansi":
+            rows = [[TILE_CHARS[code] for code in row] for row in self.board()]
+            rows[cell // self.size][cell % self.size] = "A"
+            return "\n".join("".join(row) for row in rows) + "\n"
+        return paint(self.board()[None], np.array([cell]), RENDER_TILE_PIXELS)[0]

@@ -1,0 +1,397 @@
+"""Natively batched SB3 vector envs: every sub-env's state lives in one set of numpy arrays.
+
+Each sub-env keeps a plain env object as its task source (its own seeded task stream, fixed task, config), so
+``env_method("set_task", task, indices=[i])`` and the other protocol calls work as on any SB3 ``VecEnv`` and
+a sub-env draws exactly the tasks that the single env with the same seed draws. The stepping itself is
+batched (:func:`krazy_gym.core.dynamics.step_many`) and matches the single env step for step.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
+
+from krazy_gym.core.dynamics import Layout, step_many, visited_fraction
+from krazy_gym.core.observe import encode_global, encode_image, encode_local
+from krazy_gym.core.tiles import Tile
+from krazy_gym.envs.krazy_maze import KrazyMazeEnv
+from krazy_gym.envs.krazy_world import KrazyWorldEnv
+from krazy_gym.registration import ENV_TABLE
+
+
+class TaskVecEnv(VecEnv):
+    """SB3 ``VecEnv`` plumbing shared by the batched envs: task sources, seeding, auto-reset, episode records.
+
+    At the end of an episode ``info`` carries ``terminal_observation``, ``TimeLimit.truncated`` and, as SB3's
+    ``Monitor`` would, ``episode`` (``r``, ``l``, ``t``); ``env_is_wrapped(Monitor)`` is therefore true. With
+    ``step_info=True`` every step's ``info`` also carries what the single env's does (slower; the default
+    keeps per-step dicts empty, which is what training needs).
+    """
+
+    def __init__(self, envs: Sequence[gym.Env], seed: int | None = None, step_info: bool = False) -> None:
+        self.envs = list(envs)
+        self.step_info = step_info
+        super().__init__(len(self.envs), self.envs[0].observation_space, self.envs[0].action_space)
+        self.max_episode_steps = int(self.envs[0].max_episode_steps)  # type: ignore[attr-defined]
+        self._episode_return = np.zeros(self.num_envs)
+        self._steps = np.zeros(self.num_envs, dtype=np.int64)
+        self._actions = np.zeros(self.num_envs, dtype=np.int64)
+        self._start_time = time.time()
+        if seed is not None:
+            self.seed(seed)
+
+    # --- to implement per env --------------------------------------------------------------------------------
+    def _load(self, indices: np.ndarray) -> None:
+        """Start a new episode (of each sub-env's next task) in ``indices``."""
+        raise NotImplementedError
+
+    def _advance(
+        self, actions: np.ndarray, infos: list[dict[str, Any]] | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Step every sub-env; return ``(rewards, terminated)``; fill per-step ``infos`` if given."""
+        raise NotImplementedError
+
+    def _observe(self, indices: np.ndarray | None = None) -> np.ndarray:
+        raise NotImplementedError
+
+    def _final_infos(self, indices: np.ndarray, terminated: np.ndarray) -> list[dict[str, Any]] | None:
+        """Extra ``info`` entries of the sub-envs ``indices`` whose episodes just ended."""
+        return None
+
+    def _reset_info(self, index: int) -> dict[str, Any]:
+        return {}
+
+    def _render(self, index: int) -> np.ndarray:
+        raise NotImplementedError
+
+    def _touch(self, indices: np.ndarray) -> None:
+        """Sub-envs ``indices`` were called or changed from outside: their next task must be asked for."""
+
+    # --- VecEnv API ----------------------------------------------------------------------------------------
+    def reset(self) -> np.ndarray:
+        for env, seed, options in zip(self.envs, self._seeds, self._options, strict=True):
+            if seed is not None:
+                env._np_random, env._np_random_seed = gym.utils.seeding.np_random(seed)
+            if options and options.get("task") is not None:
+                env.set_task(options["task"])  # type: ignore[attr-defined]
+        self._reset_seeds()
+        self._reset_options()
+        every = np.arange(self.num_envs)
+        self._touch(every)
+        self._begin(every)
+        return self._observe()
+
+    def _begin(self, indices: np.ndarray) -> None:
+        self._load(indices)
+        self._episode_return[indices] = 0.0
+        self._steps[indices] = 0
+        if self.step_info:
+            for index in indices.tolist():
+                self.reset_infos[index] = self._reset_info(index)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        actions = np.asarray(actions).reshape(self.num_envs)
+        if actions.min() < 0 or actions.max() >= 4:
+            raise ValueError(f"actions must be integers in [0, 4), got {actions}")
+        self._actions = actions.astype(np.int64)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        rewards, terminated = self._advance(self._actions, infos if self.step_info else None)
+        self._steps += 1
+        self._episode_return += rewards
+        truncated = ~terminated & (self._steps >= self.max_episode_steps)
+        dones = terminated | truncated
+        obs = self._observe()
+        finished = np.flatnonzero(dones)
+        if len(finished):
+            elapsed = round(time.time() - self._start_time, 6)
+            records = zip(
+                finished.tolist(),
+                obs[finished],
+                truncated[finished].tolist(),
+                self._episode_return[finished].tolist(),
+                self._steps[finished].tolist(),
+                self._final_infos(finished, terminated[finished]) or [{}] * len(finished),
+                strict=True,
+            )
+            for index, terminal, was_truncated, episode_return, length, extra in records:
+                infos[index].update(
+                    terminal_observation=terminal,
+                    episode={"r": episode_return, "l": length, "t": elapsed},
+                    **extra,
+                )
+                infos[index]["TimeLimit.truncated"] = was_truncated
+            self._begin(finished)
+            obs[finished] = self._observe(finished)
+        return obs, rewards.astype(np.float32), dones, infos
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+    def _targets(self, indices: VecEnvIndices) -> list[gym.Env]:
+        return [self.envs[i] for i in self._get_indices(indices)]
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(env, attr_name) for env in self._targets(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        self._touch(np.asarray(self._get_indices(indices), dtype=np.int64))
+        for env in self._targets(indices):
+            setattr(env, attr_name, value)
+
+    def env_method(
+        self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs
+    ) -> list[Any]:
+        self._touch(np.asarray(self._get_indices(indices), dtype=np.int64))
+        return [getattr(env, method_name)(*method_args, **method_kwargs) for env in self._targets(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        # The batched env records episodes itself, in Monitor's format.
+        return [wrapper_class is Monitor for _ in self._get_indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [self._render(index) for index in range(self.num_envs)]
+
+
+class KrazyWorldVecEnv(TaskVecEnv):
+    """Batched :class:`~krazy_gym.KrazyWorldEnv`: ``n`` boards stepped by one call of numpy operations."""
+
+    envs: list[KrazyWorldEnv]  # type: ignore[assignment]
+
+    def __init__(
+        self, envs: Sequence[KrazyWorldEnv], seed: int | None = None, step_info: bool = False
+    ) -> None:
+        super().__init__(envs, seed=seed, step_info=step_info)
+        first = self.envs[0]
+        if any(env.config != first.config or env.obs_mode != first.obs_mode for env in self.envs):
+            raise ValueError("all sub-envs of a KrazyWorldVecEnv must share one configuration")
+        self.obs_mode = first.obs_mode
+        self.energy_budget = first.energy_budget
+        self.energy_replenish = first.energy_replenish
+        self.geometry = None
+        n = self.num_envs
+        self._layouts: list[Layout | None] = [None] * n
+        self._pos = np.zeros(n, dtype=np.int64)
+        self._has_key = np.zeros(n, dtype=bool)
+        self._energy = np.zeros(n, dtype=np.int64)
+        self._goals = np.zeros(n, dtype=np.int64)
+        self._visited = np.zeros(n, dtype=np.int64)
+        self._present = np.zeros(n, dtype=np.int64)
+        self._start = np.zeros(n, dtype=np.int64)
+        self._normal_code = np.zeros(n, dtype=np.int8)
+        self._offsets = np.zeros((n, 4), dtype=np.int64)
+        self._fixed_loaded = np.zeros(n, dtype=bool)
+
+    def _touch(self, indices: np.ndarray) -> None:
+        self._fixed_loaded[indices] = False
+
+    def _allocate(self, layout: Layout) -> None:
+        self.geometry = layout.geometry
+        cells = layout.board.size
+        n = self.num_envs
+        self._init_board = np.zeros((n, cells), dtype=np.int8)
+        self._init_codes = np.zeros((n, cells), dtype=np.int8)
+        self._board = np.zeros((n, cells), dtype=np.int8)
+        self._codes = np.zeros((n, cells), dtype=np.int8)
+        self._partner = np.zeros((n, cells), dtype=np.int64)
+
+    def _load(self, indices: np.ndarray) -> None:
+        # A sub-env whose fixed task is loaded needs no Python work; others ask their env for the next task.
+        for index in indices[~self._fixed_loaded[indices]].tolist():
+            env = self.envs[index]
+            _, layout = env.next_task()
+            self._fixed_loaded[index] = env._fixed_task is not None
+            if layout is self._layouts[index]:
+                continue
+            if self.geometry is None:
+                self._allocate(layout)
+            self._layouts[index] = layout
+            self._init_board[index] = layout.board
+            self._init_codes[index] = layout.palette[layout.board]
+            self._partner[index] = layout.partner
+            self._offsets[index] = layout.offsets
+            self._start[index] = layout.start
+            self._present[index] = layout.present_types
+            self._normal_code[index] = layout.palette[Tile.NORMAL]
+        self._board[indices] = self._init_board[indices]
+        self._codes[indices] = self._init_codes[indices]
+        self._pos[indices] = self._start[indices]
+        self._has_key[indices] = False
+        self._energy[indices] = self.energy_budget
+        self._goals[indices] = 0
+        self._visited[indices] = 1 << int(Tile.NORMAL)
+
+    def _advance(
+        self, actions: np.ndarray, infos: list[dict[str, Any]] | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        entered: list[list[int]] | None = [[] for _ in range(self.num_envs)] if infos is not None else None
+        result = step_many(
+            self._board,
+            self._partner,
+            self._offsets,
+            self._pos,
+            self._has_key,
+            self._energy,
+            actions,
+            self.energy_replenish,
+            entered,
+        )
+        consumed = result.consumed
+        self._codes[consumed, self._pos[consumed]] = self._normal_code[consumed]
+        self._visited |= result.visited
+        self._goals += result.reward.astype(np.int64)
+        self._died = result.died
+        if infos is not None and entered is not None:
+            for index, info in enumerate(infos):
+                info.update(self._reset_info(index))
+                info["tiles_entered"] = tuple(entered[index])
+                info["death_tile"] = bool(result.died[index])
+        return result.reward, result.died | (self._energy <= 0)
+
+    def _observe(self, indices: np.ndarray | None = None) -> np.ndarray:
+        select = slice(None) if indices is None else indices
+        codes, pos = self._codes[select], self._pos[select]
+        assert self.geometry is not None
+        if self.obs_mode == "image":
+            return encode_image(codes, pos, self.geometry)
+        encode = encode_local if self.obs_mode == "local" else encode_global
+        return encode(
+            codes, pos, self._has_key[select], self._energy[select], self.energy_budget, self.geometry
+        )
+
+    def _reset_info(self, index: int) -> dict[str, Any]:
+        assert self.geometry is not None
+        cell = int(self.geometry.padded_to_cell[self._pos[index]])
+        size = self.geometry.size
+        return {
+            "agent_pos": (cell // size, cell % size),
+            "energy": int(self._energy[index]),
+            "has_key": bool(self._has_key[index]),
+        }
+
+    def _final_infos(self, indices: np.ndarray, terminated: np.ndarray) -> list[dict[str, Any]] | None:
+        goals = self._goals[indices].tolist()
+        deaths = self._died[indices].astype(float).tolist()
+        visited = visited_fraction(self._visited[indices], self._present[indices]).tolist()
+        return [
+            {"episode_stats": {"goals": float(g), "death_tile_deaths": d, "tile_types_visited": v}}
+            for g, d, v in zip(goals, deaths, visited, strict=True)
+        ]
+
+    def board(self, index: int) -> np.ndarray:
+        """The current board of sub-env ``index`` (true codes; consumed tiles are normal)."""
+        assert self.geometry is not None
+        size = self.geometry.size
+        return self._board[index, self.geometry.cell_to_padded].reshape(size, size)
+
+    def _render(self, index: int) -> np.ndarray:
+        from krazy_gym.core.observe import paint
+        from krazy_gym.envs.krazy_world import RENDER_TILE_PIXELS
+
+        assert self.geometry is not None
+        cell = self.geometry.padded_to_cell[self._pos[index : index + 1]]
+        return paint(self.board(index)[None], cell, RENDER_TILE_PIXELS)[0]
+
+
+class KrazyMazeVecEnv(TaskVecEnv):
+    """Batched :class:`~krazy_gym.KrazyMazeEnv`."""
+
+    envs: list[KrazyMazeEnv]  # type: ignore[assignment]
+
+    def __init__(
+        self, envs: Sequence[KrazyMazeEnv], seed: int | None = None, step_info: bool = False
+    ) -> None:
+        super().__init__(envs, seed=seed, step_info=step_info)
+        first = self.envs[0]
+        self.size = first.size
+        self.wall_penalty = first.wall_penalty
+        n, cells = self.num_envs, first.size * first.size
+        self._tasks: list[Any] = [None] * n
+        self._walls = np.ones((n, cells), dtype=bool)
+        self._offsets = np.zeros((n, 4), dtype=np.int64)
+        self._goal = np.zeros(n, dtype=np.int64)
+        self._start = np.zeros(n, dtype=np.int64)
+        self._pos = np.zeros(n, dtype=np.int64)
+        self._window = first.window
+
+    def _load(self, indices: np.ndarray) -> None:
+        for index in indices.tolist():
+            task = self.envs[index].next_task()
+            if task is self._tasks[index]:
+                continue
+            self._tasks[index] = task
+            self._walls[index] = task.walls.reshape(-1)
+            self._offsets[index] = [dr * self.size + dc for dr, dc in task.moves]
+            self._goal[index] = task.goal[0] * self.size + task.goal[1]
+            self._start[index] = task.start[0] * self.size + task.start[1]
+        self._pos[indices] = self._start[indices]
+
+    def _advance(
+        self, actions: np.ndarray, infos: list[dict[str, Any]] | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        rows = np.arange(self.num_envs)
+        target = self._pos + self._offsets[rows, actions]
+        bumped = self._walls[rows, target]
+        self._pos = np.where(bumped, self._pos, target)
+        terminated = self._pos == self._goal
+        rewards = terminated - self.wall_penalty * bumped
+        if infos is not None:
+            for index, info in enumerate(infos):
+                info.update(self._reset_info(index))
+        return rewards, terminated
+
+    def _observe(self, indices: np.ndarray | None = None) -> np.ndarray:
+        select = slice(None) if indices is None else indices
+        pos = self._pos[select]
+        n = len(pos)
+        out = np.zeros((n, self.observation_space.shape[0]), dtype=np.float32)  # type: ignore[index]
+        out[:, :9] = self._walls[
+            np.arange(n)[:, None] if indices is None else indices[:, None], pos[:, None] + self._window
+        ]
+        out[np.arange(n), 9 + pos] = 1.0
+        return out
+
+    def _reset_info(self, index: int) -> dict[str, Any]:
+        return {"agent_pos": divmod(int(self._pos[index]), self.size)}
+
+    def _final_infos(self, indices: np.ndarray, terminated: np.ndarray) -> list[dict[str, Any]] | None:
+        return [{"is_success": done} for done in terminated.tolist()]
+
+    def _render(self, index: int) -> np.ndarray:
+        env = self.envs[index]
+        env._pos = int(self._pos[index])
+        return env.render() if env.render_mode == "rgb_array" else None  # type: ignore[return-value]
+
+
+def make_vec_env(
+    env_id: str, n_envs: int = 1, seed: int | None = None, step_info: bool = False, **env_kwargs: Any
+) -> TaskVecEnv:
+    """A natively batched SB3 ``VecEnv`` of ``n_envs`` sub-envs of a krazy_gym id (sub-env ``i`` seeded ``seed + i``).
+
+    :param env_id: a registered id (``"KrazyWorld-v0"``, also ``"krazy_gym:KrazyWorld-v0"``)
+    :param step_info: also fill every step's ``info`` as the single env does (slower)
+    :param env_kwargs: override the id's constructor arguments
+    """
+    name = env_id.split(":", 1)[1] if env_id.startswith("krazy_gym:") else env_id
+    if name not in ENV_TABLE:
+        raise ValueError(
+            f"{env_id!r} is not a krazy_gym id; krazy_gym.make_vec_env knows {sorted(ENV_TABLE)}"
+        )
+    if n_envs < 1:
+        raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+    entry_point, kwargs = ENV_TABLE[name]
+    kwargs = {**kwargs, **env_kwargs}
+    if entry_point.endswith("KrazyMazeEnv"):
+        return KrazyMazeVecEnv(
+            [KrazyMazeEnv(**kwargs) for _ in range(n_envs)], seed=seed, step_info=step_info
+        )
+    return KrazyWorldVecEnv([KrazyWorldEnv(**kwargs) for _ in range(n_envs)], seed=seed, step_info=step_info)
