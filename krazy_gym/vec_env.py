@@ -52,9 +52,7 @@ class TaskVecEnv(VecEnv):
         """Start a new episode (of each sub-env's next task) in ``indices``."""
         raise NotImplementedError
 
-    def _advance(
-        self, actions: np.ndarray, infos: list[dict[str, Any]] | None
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _advance(self, actions: np.ndarray, infos: list[dict[str, Any]] | None) -> tuple[np.ndarray, np.ndarray]:
         """Step every sub-env; return ``(rewards, terminated)``; fill per-step ``infos`` if given."""
         raise NotImplementedError
 
@@ -148,9 +146,7 @@ class TaskVecEnv(VecEnv):
         for env in self._targets(indices):
             setattr(env, attr_name, value)
 
-    def env_method(
-        self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs
-    ) -> list[Any]:
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
         self._touch(np.asarray(self._get_indices(indices), dtype=np.int64))
         return [getattr(env, method_name)(*method_args, **method_kwargs) for env in self._targets(indices)]
 
@@ -167,9 +163,7 @@ class KrazyWorldVecEnv(TaskVecEnv):
 
     envs: list[KrazyWorldEnv]  # type: ignore[assignment]
 
-    def __init__(
-        self, envs: Sequence[KrazyWorldEnv], seed: int | None = None, step_info: bool = False
-    ) -> None:
+    def __init__(self, envs: Sequence[KrazyWorldEnv], seed: int | None = None, step_info: bool = False) -> None:
         super().__init__(envs, seed=seed, step_info=step_info)
         first = self.envs[0]
         if any(env.config != first.config or env.obs_mode != first.obs_mode for env in self.envs):
@@ -230,9 +224,7 @@ class KrazyWorldVecEnv(TaskVecEnv):
         self._goals[indices] = 0
         self._visited[indices] = 1 << int(Tile.NORMAL)
 
-    def _advance(
-        self, actions: np.ndarray, infos: list[dict[str, Any]] | None
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _advance(self, actions: np.ndarray, infos: list[dict[str, Any]] | None) -> tuple[np.ndarray, np.ndarray]:
         entered: list[list[int]] | None = [[] for _ in range(self.num_envs)] if infos is not None else None
         result = step_many(
             self._board,
@@ -264,9 +256,7 @@ class KrazyWorldVecEnv(TaskVecEnv):
         if self.obs_mode == "image":
             return encode_image(codes, pos, self.geometry)
         encode = encode_local if self.obs_mode == "local" else encode_global
-        return encode(
-            codes, pos, self._has_key[select], self._energy[select], self.energy_budget, self.geometry
-        )
+        return encode(codes, pos, self._has_key[select], self._energy[select], self.energy_budget, self.geometry)
 
     def _reset_info(self, index: int) -> dict[str, Any]:
         assert self.geometry is not None
@@ -307,9 +297,7 @@ class KrazyMazeVecEnv(TaskVecEnv):
 
     envs: list[KrazyMazeEnv]  # type: ignore[assignment]
 
-    def __init__(
-        self, envs: Sequence[KrazyMazeEnv], seed: int | None = None, step_info: bool = False
-    ) -> None:
+    def __init__(self, envs: Sequence[KrazyMazeEnv], seed: int | None = None, step_info: bool = False) -> None:
         super().__init__(envs, seed=seed, step_info=step_info)
         first = self.envs[0]
         self.size = first.size
@@ -335,9 +323,7 @@ class KrazyMazeVecEnv(TaskVecEnv):
             self._start[index] = task.start[0] * self.size + task.start[1]
         self._pos[indices] = self._start[indices]
 
-    def _advance(
-        self, actions: np.ndarray, infos: list[dict[str, Any]] | None
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _advance(self, actions: np.ndarray, infos: list[dict[str, Any]] | None) -> tuple[np.ndarray, np.ndarray]:
         rows = np.arange(self.num_envs)
         target = self._pos + self._offsets[rows, actions]
         bumped = self._walls[rows, target]
@@ -383,15 +369,11 @@ def make_vec_env(
     """
     name = env_id.split(":", 1)[1] if env_id.startswith("krazy_gym:") else env_id
     if name not in ENV_TABLE:
-        raise ValueError(
-            f"{env_id!r} is not a krazy_gym id; krazy_gym.make_vec_env knows {sorted(ENV_TABLE)}"
-        )
+        raise ValueError(f"{env_id!r} is not a krazy_gym id; krazy_gym.make_vec_env knows {sorted(ENV_TABLE)}")
     if n_envs < 1:
         raise ValueError(f"n_envs must be >= 1, got {n_envs}")
     entry_point, kwargs = ENV_TABLE[name]
     kwargs = {**kwargs, **env_kwargs}
     if entry_point.endswith("KrazyMazeEnv"):
-        return KrazyMazeVecEnv(
-            [KrazyMazeEnv(**kwargs) for _ in range(n_envs)], seed=seed, step_info=step_info
-        )
+        return KrazyMazeVecEnv([KrazyMazeEnv(**kwargs) for _ in range(n_envs)], seed=seed, step_info=step_info)
     return KrazyWorldVecEnv([KrazyWorldEnv(**kwargs) for _ in range(n_envs)], seed=seed, step_info=step_info)

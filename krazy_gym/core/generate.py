@@ -52,9 +52,7 @@ class BoardConfig:
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ValueError(f"{name} must lie in [0, 1), got {getattr(self, name)}")
         if self.size < (5 if self.lock else 2):
-            raise ValueError(
-                f"board too small: size {self.size} < {5 if self.lock else 2} (lock={self.lock})"
-            )
+            raise ValueError(f"board too small: size {self.size} < {5 if self.lock else 2} (lock={self.lock})")
         needed = self.fixed_tiles + self.scattered_tiles
         # One shortest path per goal and key stays free of death and ice: leave `size` cells for each.
         room = self.size * self.size - self.size * (self.n_goals + int(self.lock))
@@ -157,9 +155,7 @@ def path_to(parents: dict[int, int], target: int) -> list[int]:
 def _pick(rng: np.random.Generator, mask: np.ndarray, k: int) -> np.ndarray:
     cells = np.flatnonzero(mask)
     if len(cells) < k:
-        raise RuntimeError(
-            f"Krazy World generation found {len(cells)} free cells for {k} tiles; please report it"
-        )
+        raise RuntimeError(f"Krazy World generation found {len(cells)} free cells for {k} tiles; please report it")
     return cells[rng.permutation(len(cells))[:k]]
 
 
@@ -325,9 +321,7 @@ def generate_task(config: BoardConfig, rng: np.random.Generator) -> KrazyTask:
     energy_cells = board == NORMAL
     energy_cells[plan.start] = False
     board[_pick(rng, energy_cells, config.count(config.energy_fraction))] = ENERGY
-    return KrazyTask(
-        board=board.reshape(size, size), start=divmod(plan.start, size), palette=palette, moves=moves
-    )
+    return KrazyTask(board=board.reshape(size, size), start=divmod(plan.start, size), palette=palette, moves=moves)
 
 
 __all__ = ["DYNAMICS", "BoardConfig", "generate_task"]

@@ -57,9 +57,7 @@ def encode_local(
     return _position_key_energy(out, WINDOW_CELLS * N_TILES, pos, has_key, energy, budget, geo)
 
 
-def encode_local_one(
-    codes: np.ndarray, pos: int, has_key: bool, energy: int, budget: int, geo: Geometry
-) -> np.ndarray:
+def encode_local_one(codes: np.ndarray, pos: int, has_key: bool, energy: int, budget: int, geo: Geometry) -> np.ndarray:
     """:func:`encode_local` for one env (``codes`` ``[width**2]``), without the batch overhead."""
     out = np.zeros(local_obs_dim(geo.size), dtype=np.float32)
     out[WINDOW_BASE + codes[pos + geo.window]] = 1.0

@@ -21,9 +21,7 @@ Move = tuple[int, int]
 def check_palette(palette: Iterable[int]) -> tuple[int, ...]:
     values = tuple(int(p) for p in palette)
     if sorted(values) != list(range(N_TILES)):
-        raise ValueError(
-            f"palette must be a permutation of the {N_TILES} tile codes 0..{N_TILES - 1}, got {values}"
-        )
+        raise ValueError(f"palette must be a permutation of the {N_TILES} tile codes 0..{N_TILES - 1}, got {values}")
     return values
 
 
@@ -154,9 +152,7 @@ class KrazyTask:
                         f"use one of {TILE_CHARS!r} or {START_CHAR!r} for the start"
                     )
         if len(starts) != 1:
-            found = (
-                "no" if not starts else f"{len(starts)} ({', '.join(f'row {r} col {c}' for r, c in starts)})"
-            )
+            found = "no" if not starts else f"{len(starts)} ({', '.join(f'row {r} col {c}' for r, c in starts)})"
             raise ValueError(f"the layout needs exactly one start {START_CHAR!r}, found {found}")
         return cls(
             board=board,

@@ -56,15 +56,11 @@ class KrazyMazeEnv(gym.Env):
         if dynamics not in MAZE_DYNAMICS:
             raise ValueError(f"unknown dynamics {dynamics!r}; choose one of {MAZE_DYNAMICS}")
         if size < 7:
-            raise ValueError(
-                f"board too small: a maze needs size >= 7 for start-goal paths of 5 steps, got {size}"
-            )
+            raise ValueError(f"board too small: a maze needs size >= 7 for start-goal paths of 5 steps, got {size}")
         if max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"unknown render_mode {render_mode!r}; choose one of {self.metadata['render_modes']}"
-            )
+            raise ValueError(f"unknown render_mode {render_mode!r}; choose one of {self.metadata['render_modes']}")
         self.size = size
         self.wall_penalty = float(wall_penalty)
         self.max_episode_steps = max_episode_steps
@@ -147,10 +143,7 @@ class KrazyMazeEnv(gym.Env):
         codes = np.where(self._task.walls, int(Tile.WALL), int(Tile.NORMAL))
         codes[self._task.goal] = Tile.GOAL
         if self.render_mode == "ansi":
-            rows = [
-                ["#" if code == Tile.WALL else "G" if code == Tile.GOAL else "." for code in row]
-                for row in codes
-            ]
+            rows = [["#" if code == Tile.WALL else "G" if code == Tile.GOAL else "." for code in row] for row in codes]
             rows[self._pos // self.size][self._pos % self.size] = "A"
             return "\n".join("".join(row) for row in rows) + "\n"
         return paint(codes[None].astype(np.int64), np.array([self._pos]), RENDER_TILE_PIXELS)[0]

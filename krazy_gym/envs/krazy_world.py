@@ -92,9 +92,7 @@ class KrazyWorldEnv(gym.Env):
         if obs_mode not in OBS_MODES:
             raise ValueError(f"unknown obs_mode {obs_mode!r}; choose one of {OBS_MODES}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"unknown render_mode {render_mode!r}; choose one of {self.metadata['render_modes']}"
-            )
+            raise ValueError(f"unknown render_mode {render_mode!r}; choose one of {self.metadata['render_modes']}")
         for name, value in (("energy_budget", energy_budget), ("max_episode_steps", max_episode_steps)):
             if value < 1:
                 raise ValueError(f"{name} must be >= 1, got {value}")
@@ -156,9 +154,7 @@ class KrazyWorldEnv(gym.Env):
 
     def next_task(self) -> tuple[KrazyTask, Layout]:
         """The task (and its compiled layout) of the next episode: the fixed one, else a new draw."""
-        task = (
-            self._fixed_task if self._fixed_task is not None else generate_task(self.config, self.np_random)
-        )
+        task = self._fixed_task if self._fixed_task is not None else generate_task(self.config, self.np_random)
         if self._layout is None or task is not self._task:
             self._layout = compile_task(task)
         self._task = task
@@ -225,16 +221,14 @@ class KrazyWorldEnv(gym.Env):
     def _observe(self) -> np.ndarray:
         geo = self._layout.geometry  # type: ignore[union-attr]
         if self.obs_mode == "local":
-            return encode_local_one(
-                self._codes, self._pos, self._has_key, self._energy, self.energy_budget, geo
-            )
+            return encode_local_one(self._codes, self._pos, self._has_key, self._energy, self.energy_budget, geo)
         codes = self._codes[None]
         pos = np.array([self._pos])
         if self.obs_mode == "image":
             return encode_image(codes, pos, geo)[0]
-        return encode_global(
-            codes, pos, np.array([self._has_key]), np.array([self._energy]), self.energy_budget, geo
-        )[0]
+        return encode_global(codes, pos, np.array([self._has_key]), np.array([self._energy]), self.energy_budget, geo)[
+            0
+        ]
 
     def board(self) -> np.ndarray:
         """The current board (true tile codes; consumed tiles are normal)."""
