@@ -18,7 +18,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from krazy_gym.core.dynamics import Layout, step_many, visited_fraction
+from krazy_gym.core.dynamics import Geometry, Layout, step_many, visited_fraction
 from krazy_gym.core.observe import encode_global, encode_image, encode_local
 from krazy_gym.core.tiles import Tile
 from krazy_gym.envs.krazy_maze import KrazyMazeEnv
@@ -166,12 +166,12 @@ class KrazyWorldVecEnv(TaskVecEnv):
     def __init__(self, envs: Sequence[KrazyWorldEnv], seed: int | None = None, step_info: bool = False) -> None:
         super().__init__(envs, seed=seed, step_info=step_info)
         first = self.envs[0]
-        if any(env.config != first.config or env.obs_mode != first.obs_mode for env in self.envs):
+        if any(env._config != first._config or env.obs_mode != first.obs_mode for env in self.envs):
             raise ValueError("all sub-envs of a KrazyWorldVecEnv must share one configuration")
         self.obs_mode = first.obs_mode
         self.energy_budget = first.energy_budget
         self.energy_replenish = first.energy_replenish
-        self.geometry = None
+        self.geometry: Geometry | None = None
         n = self.num_envs
         self._layouts: list[Layout | None] = [None] * n
         self._pos = np.zeros(n, dtype=np.int64)

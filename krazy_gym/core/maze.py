@@ -73,7 +73,7 @@ class MazeTask:
         walls = np.array([[char == "#" for char in row] for row in rows])
         (start,) = [(r, row.index("A")) for r, row in enumerate(rows) if "A" in row]
         (goal,) = [(r, row.index("G")) for r, row in enumerate(rows) if "G" in row]
-        return cls(walls, start, goal, IDENTITY_MOVES if dynamics is None else tuple(map(tuple, dynamics)))  # type: ignore[arg-type]
+        return cls(walls, start, goal, IDENTITY_MOVES if dynamics is None else check_moves(dynamics))
 
 
 def carve_perfect_maze(size: int, rng: np.random.Generator) -> np.ndarray:

@@ -158,7 +158,7 @@ class KrazyTask:
             board=board,
             start=starts[0],
             palette=tuple(range(N_TILES)) if palette is None else tuple(palette),
-            moves=IDENTITY_MOVES if dynamics is None else tuple(tuple(move) for move in dynamics),  # type: ignore[misc]
+            moves=IDENTITY_MOVES if dynamics is None else check_moves(dynamics),
         )
 
     def to_ascii(self) -> list[str]:

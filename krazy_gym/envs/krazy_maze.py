@@ -132,7 +132,7 @@ class KrazyMazeEnv(gym.Env):
         return self._observe(), reward, terminated, truncated, info
 
     def _observe(self) -> np.ndarray:
-        obs = np.zeros(self.observation_space.shape, dtype=np.float32)
+        obs = np.zeros(maze_obs_dim(self.size), dtype=np.float32)
         obs[:9] = self._walls[self._pos + self.window]
         obs[9 + self._pos] = 1.0
         return obs

@@ -51,7 +51,7 @@ class KrazyWorldEnv(gym.Env):
     ``death_tile_deaths``, ``tile_types_visited``: the fraction of the non-wall tile types present at reset that
     the agent entered, its start tile included) at the last step of an episode.
 
-    :param size: board side (10 in the paper)
+    :param size: board side (default 10, the paper's)
     :param obs_mode: ``"local"``, ``"global"`` or ``"image"``
     :param dynamics: ``"identity"``, ``"permute"`` (buttons permuted per task) or ``"chess"`` (four distinct
         two-step jumps per task, blocked like any move)
@@ -66,13 +66,15 @@ class KrazyWorldEnv(gym.Env):
     :param max_episode_steps: the env truncates by itself after this many steps
     :param task_seed: seeds the task stream at construction (``reset(seed=...)`` re-seeds it)
     :param render_mode: ``"rgb_array"`` (true colours) or ``"ansi"`` (the layout characters, ``A`` the agent)
+    :param task: a task to fix from the start (``size`` then defaults to its size); an env made for one given
+        board, for instance a text layout too small for the generator's tiles, raises only if asked to draw
     """
 
     metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
 
     def __init__(
         self,
-        size: int = 10,
+        size: int | None = None,
         obs_mode: str = "local",
         dynamics: str = "permute",
         palette: bool = True,
@@ -88,7 +90,10 @@ class KrazyWorldEnv(gym.Env):
         max_episode_steps: int = 100,
         task_seed: int | None = None,
         render_mode: str | None = None,
+        task: KrazyTask | None = None,
     ) -> None:
+        if size is None:
+            size = task.size if task is not None else 10
         if obs_mode not in OBS_MODES:
             raise ValueError(f"unknown obs_mode {obs_mode!r}; choose one of {OBS_MODES}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -98,7 +103,7 @@ class KrazyWorldEnv(gym.Env):
                 raise ValueError(f"{name} must be >= 1, got {value}")
         if energy_replenish < 0:
             raise ValueError(f"energy_replenish must be >= 0, got {energy_replenish}")
-        self.config = BoardConfig(
+        config_kwargs = dict(
             size=size,
             n_goals=n_goals,
             death_fraction=death_fraction,
@@ -110,6 +115,14 @@ class KrazyWorldEnv(gym.Env):
             dynamics=dynamics,
             palette=palette,
         )
+        self._config_error: ValueError | None = None
+        try:
+            self._config: BoardConfig | None = BoardConfig(**config_kwargs)  # type: ignore[arg-type]
+        except ValueError as error:
+            if task is None:
+                raise
+            # An env made to play one given board need not be able to draw others; say so when asked to.
+            self._config, self._config_error = None, error
         self.size = size
         self.obs_mode = obs_mode
         self.energy_budget = energy_budget
@@ -128,6 +141,15 @@ class KrazyWorldEnv(gym.Env):
         self._fixed_task: KrazyTask | None = None
         self._task: KrazyTask | None = None
         self._layout: Layout | None = None
+        if task is not None:
+            self.set_task(task)
+
+    @property
+    def config(self) -> BoardConfig:
+        """What :meth:`sample_tasks` draws."""
+        if self._config is None:
+            raise ValueError(f"this env cannot draw tasks: {self._config_error}") from self._config_error
+        return self._config
 
     # --- the task-distribution protocol -------------------------------------------------------------------
     def sample_tasks(self, n: int) -> list[KrazyTask]:
