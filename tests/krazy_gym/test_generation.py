@@ -28,10 +28,10 @@ def locked_region(task):
         r, c = queue.popleft()
         for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
             cell = (r + dr, c + dc)
-            if 0 <= cell[0] < size and 0 <= cell[1] < size and cell not in seen:
-                if board[cell] not in (Tile.WALL, Tile.LOCK):
-                    seen.add(cell)
-                    queue.append(cell)
+            inside = 0 <= cell[0] < size and 0 <= cell[1] < size
+            if inside and cell not in seen and board[cell] not in (Tile.WALL, Tile.LOCK):
+                seen.add(cell)
+                queue.append(cell)
     return {
         (r, c)
         for r in range(size)
