@@ -1,0 +1,217 @@
+"""RL² trials on a whole SB3 ``VecEnv`` at once, and E-RL²'s reward mask."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
+
+from sb3_meta.common.env_util import check_vec_env_task_protocol, make_task_vec_env
+from sb3_meta.common.wrappers.trial import TASK_OPTION, TrialWrapper, check_episodes_per_trial
+from sb3_meta.common.wrappers.trial_inputs import TrialInputs, batch_of_one, unbatch
+
+
+class VecTrialWrapper(VecEnvWrapper):
+    """:class:`~sb3_meta.common.wrappers.TrialWrapper` for every sub-env of a ``VecEnv``, in batch.
+
+    Made for natively batched envs such as ``krazy_gym.make_vec_env``, whose sub-envs cannot be wrapped one
+    by one. It returns exactly what a ``DummyVecEnv`` of ``TrialWrapper`` envs returns (observations,
+    rewards, dones and the info keys documented there), given sub-envs seeded alike: the inner auto-reset
+    starts the next inner episode, and the next trial's task is set with ``env_method("set_task", ...)``
+    when a trial's last inner episode starts, so that the inner auto-reset at the trial's end already
+    starts the new task. ``set_options([{"task": task}, ...])`` fixes the tasks of the trials that the
+    next ``reset()`` starts.
+
+    :param venv: a ``VecEnv`` whose sub-envs follow the task-distribution protocol, with SB3's auto-reset
+        (``terminal_observation`` and ``TimeLimit.truncated`` in ``info``)
+    :param episodes_per_trial: number of inner episodes per trial (paper: 5)
+    """
+
+    def __init__(self, venv: VecEnv, episodes_per_trial: int = 5) -> None:
+        check_vec_env_task_protocol(venv)
+        check_episodes_per_trial(episodes_per_trial)
+        self.inputs = TrialInputs(venv.observation_space, venv.action_space)
+        super().__init__(venv, observation_space=self.inputs.observation_space)
+        self.episodes_per_trial = int(episodes_per_trial)
+        n = self.num_envs
+        self.tasks: list[Any] = [None] * n
+        self._next_tasks: list[Any] = [None] * n
+        self._has_next_task = np.zeros(n, dtype=bool)
+        self._episode_index = np.zeros(n, dtype=np.int64)
+        self._episode_returns = np.zeros(n, dtype=np.float64)
+        self._episode_lengths = np.zeros(n, dtype=np.int64)
+        self._trial_tasks: list[tuple[bool, Any]] = [(False, None)] * n
+        self._inner_options: list[dict[str, Any]] = [{} for _ in range(n)]
+        self._seeded = False
+        self._actions: np.ndarray | None = None
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        self._seeded = True
+        return self.venv.seed(seed)
+
+    def set_options(self, options: list[dict] | dict | None = None) -> None:
+        if options is None:
+            options = {}
+        per_env = [dict(options) for _ in range(self.num_envs)] if isinstance(options, dict) else list(options)
+        self._trial_tasks = [(TASK_OPTION in opts, opts.get(TASK_OPTION)) for opts in per_env]
+        self._inner_options = [{k: v for k, v in opts.items() if k != TASK_OPTION} for opts in per_env]
+
+    def _sample_task(self, index: int) -> Any:
+        return self.venv.env_method("sample_tasks", 1, indices=[index])[0][0]
+
+    def _set_task(self, index: int, task: Any) -> None:
+        self.venv.env_method("set_task", task, indices=[index])
+
+    def _draw_next_task(self, index: int) -> None:
+        self._next_tasks[index] = self._sample_task(index)
+        self._has_next_task[index] = True
+        self._set_task(index, self._next_tasks[index])
+
+    def reset(self) -> VecEnvObs:
+        if self._seeded:
+            # As TrialWrapper.reset(seed=...): the seeded inner reset seeds each sub-env's task stream.
+            self.venv.reset()
+            self._has_next_task[:] = False
+            self._seeded = False
+        for i in range(self.num_envs):
+            has_task, task = self._trial_tasks[i]
+            if not has_task:
+                task = self._next_tasks[i] if self._has_next_task[i] else self._sample_task(i)
+            self._set_task(i, task)
+            self.tasks[i] = task
+        self._has_next_task[:] = False
+        self._trial_tasks = [(False, None)] * self.num_envs
+        if any(self._inner_options):
+            self.venv.set_options(self._inner_options)
+        self._inner_options = [{} for _ in range(self.num_envs)]
+        observations = self.venv.reset()
+        self._episode_index[:] = 0
+        self._episode_returns[:] = 0.0
+        self._episode_lengths[:] = 0
+        if self.episodes_per_trial == 1:
+            for i in range(self.num_envs):
+                self._draw_next_task(i)
+        zeros = np.zeros(self.num_envs)
+        return self.inputs.build(observations, np.zeros((self.num_envs, self.inputs.action_dim)), zeros, zeros)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = actions
+        self.venv.step_async(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        observations, rewards, dones, inner_infos = self.venv.step_wait()
+        prev_actions = self.inputs.encode_actions(self._actions)
+        self._episode_returns += rewards
+        self._episode_lengths += 1
+        infos: list[dict[str, Any]] = []
+        for i, inner_info in enumerate(inner_infos):
+            info = {key: value for key, value in inner_info.items() if key != "episode"}
+            info["trial_episode"] = int(self._episode_index[i])
+            info["TimeLimit.truncated"] = False
+            infos.append(info)
+        trial_dones = np.zeros(self.num_envs, dtype=bool)
+        for i in np.flatnonzero(dones).tolist():
+            info = infos[i]
+            truncated = bool(inner_infos[i].get("TimeLimit.truncated", False))
+            info["inner_terminated"] = not truncated
+            info["inner_truncated"] = truncated
+            info["inner_episode"] = {"r": float(self._episode_returns[i]), "l": int(self._episode_lengths[i])}
+            terminal = info.pop("terminal_observation")
+            info["inner_terminal_observation"] = terminal
+            self._episode_index[i] += 1
+            self._episode_returns[i], self._episode_lengths[i] = 0.0, 0
+            if self._episode_index[i] == self.episodes_per_trial:
+                trial_dones[i] = True
+                last = self.inputs.build(
+                    batch_of_one(terminal), prev_actions[i : i + 1], rewards[i : i + 1], np.ones(1)
+                )
+                info["terminal_observation"] = unbatch(last)
+                self._episode_index[i] = 0
+                self.tasks[i] = self._next_tasks[i]
+                self._has_next_task[i] = False
+            if self._episode_index[i] == self.episodes_per_trial - 1:
+                self._draw_next_task(i)
+        # At a trial's start the previous action, reward and boundary flag are zeros.
+        carried = (~trial_dones).astype(np.float32)
+        trial_obs = self.inputs.build(
+            observations, prev_actions * carried[:, None], rewards * carried, dones.astype(np.float32) * carried
+        )
+        return trial_obs, rewards, trial_dones, infos
+
+
+class VecExploreRewardMask(VecEnvWrapper):
+    """E-RL² (Stadie, Yang et al., 2018, Sec. 3.3): rewards of explore episodes count as zero for learning.
+
+    Zeroes the reward of every step whose ``info["trial_episode"] < explore_episodes``, so that the returns
+    and advantages the learner computes are R(x_i) = Σ_{j≥i} γ^{j−i} r_j χ_E(x_j), with χ_E = 0 in the first
+    ``explore_episodes`` episodes of each trial and 1 after. Install it outside the trial envs and outside
+    their ``Monitor``: the policy's input (built inside by the trial wrapper) and the logged returns keep the
+    true rewards.
+
+    :param venv: a ``VecEnv`` of trial envs (``TrialWrapper`` sub-envs or a ``VecTrialWrapper``)
+    :param explore_episodes: number of leading explore episodes per trial whose rewards are masked (paper: 3)
+    """
+
+    def __init__(self, venv: VecEnv, explore_episodes: int) -> None:
+        if explore_episodes < 0:
+            raise ValueError(f"explore_episodes must be >= 0, got {explore_episodes}")
+        super().__init__(venv)
+        self.explore_episodes = int(explore_episodes)
+
+    def reset(self) -> VecEnvObs:
+        return self.venv.reset()
+
+    def step_wait(self) -> VecEnvStepReturn:
+        observations, rewards, dones, infos = self.venv.step_wait()
+        try:
+            explore = np.array([info["trial_episode"] < self.explore_episodes for info in infos])
+        except KeyError:
+            raise RuntimeError(
+                "VecExploreRewardMask needs trial envs inside it (TrialWrapper or VecTrialWrapper): "
+                "info['trial_episode'] is missing"
+            ) from None
+        return observations, np.where(explore, 0.0, rewards).astype(rewards.dtype), dones, infos
+
+
+def make_trial_vec_env(
+    env: str | Callable[[], gym.Env],
+    n_envs: int,
+    episodes_per_trial: int,
+    seed: int | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+) -> VecEnv:
+    """``n_envs`` trial envs from an env id or a callable, with a ``VecMonitor`` that logs trial returns.
+
+    A krazy_gym id gives its natively batched env under a :class:`VecTrialWrapper`; anything else a
+    ``DummyVecEnv`` of protocol envs under the same wrapper, which behaves exactly as a ``DummyVecEnv`` of
+    :class:`~sb3_meta.common.wrappers.TrialWrapper` envs. Sub-env ``i`` is seeded with ``seed + i``.
+    """
+    inner = make_task_vec_env(env, n_envs, seed=seed, env_kwargs=env_kwargs)
+    return VecMonitor(VecTrialWrapper(inner, episodes_per_trial))
+
+
+def trial_episodes_of(venv: VecEnv) -> int | None:
+    """``episodes_per_trial`` of a ``VecEnv`` of trial envs, or None if its sub-envs are not trial envs."""
+    current: VecEnv = venv
+    while isinstance(current, VecEnvWrapper):
+        if isinstance(current, VecTrialWrapper):
+            return current.episodes_per_trial
+        current = current.venv
+    try:
+        wrapped = current.env_is_wrapped(TrialWrapper)
+    except (AttributeError, NotImplementedError):
+        return None
+    if not all(wrapped):
+        return None
+    return int(current.get_attr("episodes_per_trial", indices=[0])[0])
+
+
+def without_reward_mask(venv: VecEnv) -> VecEnv:
+    """``venv`` without the ``VecExploreRewardMask`` wrappers at its top."""
+    while isinstance(venv, VecExploreRewardMask):
+        venv = venv.venv
+    return venv

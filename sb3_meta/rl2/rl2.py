@@ -1,0 +1,395 @@
+"""RL² and E-RL² on sb3-contrib's recurrent PPO."""
+
+from __future__ import annotations
+
+import io
+import pathlib
+from collections.abc import Callable, Sequence
+from typing import Any, ClassVar, TypeVar, cast
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from sb3_contrib import RecurrentPPO
+from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy, RecurrentMultiInputActorCriticPolicy
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, ConvertCallback
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
+
+from sb3_meta.common.evaluation import MetaEvalReport
+from sb3_meta.common.wrappers import (
+    VecExploreRewardMask,
+    make_trial_vec_env,
+    trial_episodes_of,
+    without_reward_mask,
+)
+from sb3_meta.common.wrappers.trial import check_episodes_per_trial
+from sb3_meta.rl2.evaluation import MetaEvalCallback, draw_held_out_tasks, run_trials, trial_report
+from sb3_meta.rl2.policies import CnnLstmPolicy, MlpLstmPolicy, MultiInputLstmPolicy
+
+SelfRL2 = TypeVar("SelfRL2", bound="RL2")
+EnvSpec = str | Callable[[], gym.Env]
+EnvArg = EnvSpec | GymEnv | None
+MAX_EVAL_ENVS = 64
+
+
+def _is_env_factory(env: Any) -> bool:
+    return isinstance(env, str) or (callable(env) and not isinstance(env, gym.Env | VecEnv))
+
+
+def _is_monitored(venv: VecEnv) -> bool:
+    current = venv
+    while isinstance(current, VecEnvWrapper):
+        if isinstance(current, VecMonitor):
+            return True
+        current = current.venv
+    try:
+        return all(current.env_is_wrapped(Monitor))
+    except (AttributeError, NotImplementedError):
+        return False
+
+
+class RL2(RecurrentPPO):
+    """RL² (Duan et al., 2016), as studied by Stadie, Yang et al. (2018), "Some Considerations on Learning to
+    Explore via Meta-Reinforcement Learning", Sec. 3.3: an LSTM policy trained with PPO on whole trials.
+
+    The policy reads x_t = [o_t, a_{t−1}, r_{t−1}, d_{t−1}] (the paper's Eq. for x_t; d marks an inner episode
+    boundary) and carries its hidden state h_{t+1} = C(x_t, h_t) across the ``episodes_per_trial`` episodes of
+    one task; a trial wrapper (:class:`~sb3_meta.TrialWrapper`) reports "done" only at the trial's end, so
+    that sb3-contrib's ``RecurrentPPO`` resets the state, cuts its sequences and its GAE only between trials.
+    The meta-objective is the expected trial return, Σ over the trial's steps of γ^t r_t. The LSTM policies
+    are sb3-contrib's with a fast path for training sequences (see :mod:`sb3_meta.rl2.policies`).
+
+    :param policy: ``"MlpLstmPolicy"`` (flat observations), ``"CnnLstmPolicy"`` (images) or
+        ``"MultiInputLstmPolicy"`` (dict observations), or a ``RecurrentActorCriticPolicy`` subclass
+    :param env: an env id (krazy_gym ids use the batched Krazy World env), a callable returning an env of the
+        task-distribution protocol, a ``VecEnv`` of ``TrialWrapper`` envs, or a ``TrialWrapper`` env
+    :param episodes_per_trial: inner episodes per trial (paper: 5)
+    :param explore_episodes: the first ``explore_episodes`` episodes of each trial are explore episodes
+        (paper: 3); evaluation reports their mean return apart from the exploit episodes'. RL² learns from
+        all rewards; ``ERL2`` masks the explore episodes' rewards.
+    :param n_envs: number of parallel trial envs built from an env id or callable
+    :param learning_rate: Adam step size, or a schedule of the remaining progress (paper's β: 1e-3)
+    :param n_steps: steps per sub-env per update (a rollout holds ``n_steps * n_envs`` steps)
+    :param batch_size: minibatch size (in steps)
+    :param n_epochs: PPO epochs over each rollout
+    :param gamma: discount factor, applied across the episodes of a trial
+    :param gae_lambda: GAE λ (paper: 0.997); returns and advantages run to the end of the trial
+    :param clip_range: PPO clipping parameter (paper: 0.2), or a schedule
+    :param clip_range_vf: clipping of the value-function update, or None
+    :param normalize_advantage: whether to normalise advantages per minibatch
+    :param ent_coef: entropy bonus coefficient (paper: 1e-3)
+    :param vf_coef: value loss coefficient (paper: 0, value baseline disabled)
+    :param max_grad_norm: gradient-norm clipping (paper: 0.9–1.0)
+    :param use_sde: generalised state-dependent exploration (continuous actions)
+    :param sde_sample_freq: resampling period of the gSDE noise (-1: once per rollout)
+    :param target_kl: stop an update's epochs early past this KL divergence (None: never)
+    :param eval_freq: every ``eval_freq`` env steps, evaluate on ``n_eval_tasks`` fixed held-out tasks and log
+        ``eval/explore_return``, ``eval/exploit_return``, ``eval/gap`` (None: no periodic evaluation; the
+        paper evaluates after every update, ``n_steps * n_envs``)
+    :param n_eval_tasks: number of held-out test tasks (paper: 64)
+    :param eval_task_seed: seed of the env whose task stream the held-out tasks are drawn from, once (the
+        training sub-envs use ``seed + i``)
+    :param env_kwargs: keyword arguments for the env made from an env id
+    :param stats_window_size: window for the rollout logging (trial returns, trial lengths)
+    :param tensorboard_log: tensorboard log folder (None: no tensorboard)
+    :param policy_kwargs: keyword arguments of the policy (``lstm_hidden_size``, ``n_lstm_layers``, ...)
+    :param verbose: 0 silent, 1 info, 2 debug
+    :param seed: seed of the random generators (sub-env ``i`` of a built env gets ``seed + i``)
+    :param device: torch device
+    :param _init_setup_model: whether to build the networks now
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpLstmPolicy": MlpLstmPolicy,
+        "CnnLstmPolicy": CnnLstmPolicy,
+        "MultiInputLstmPolicy": MultiInputLstmPolicy,
+    }
+
+    def __init__(
+        self,
+        policy: str | type[RecurrentActorCriticPolicy],
+        env: EnvArg,
+        episodes_per_trial: int = 5,
+        explore_episodes: int = 3,
+        n_envs: int = 8,
+        learning_rate: float | Schedule = 3e-4,
+        n_steps: int = 128,
+        batch_size: int | None = 128,
+        n_epochs: int = 10,
+        gamma: float = 0.99,
+        gae_lambda: float = 0.95,
+        clip_range: float | Schedule = 0.2,
+        clip_range_vf: float | Schedule | None = None,
+        normalize_advantage: bool = True,
+        ent_coef: float = 0.0,
+        vf_coef: float = 0.5,
+        max_grad_norm: float = 0.5,
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        target_kl: float | None = None,
+        eval_freq: int | None = None,
+        n_eval_tasks: int = 64,
+        eval_task_seed: int = 1_000_000,
+        env_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        self._check_policy(policy)
+        self.episodes_per_trial = episodes_per_trial
+        self.explore_episodes = explore_episodes
+        self._check_trial_hyperparameters()
+        if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
+            raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
+        self.eval_freq = eval_freq
+        self.n_eval_tasks = n_eval_tasks
+        self.eval_task_seed = eval_task_seed
+        self.env_kwargs = env_kwargs
+        self.env_spec: EnvSpec | None = cast(EnvSpec, env) if _is_env_factory(env) else None
+        self.eval_tasks: list[Any] | None = None
+        self.eval_history: list[tuple[int, MetaEvalReport]] = []
+        self._eval_envs: dict[int, VecEnv] = {}
+        if self.env_spec is not None:
+            env = make_trial_vec_env(self.env_spec, n_envs, episodes_per_trial, seed=seed, env_kwargs=env_kwargs)
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate=learning_rate,
+            n_steps=n_steps,
+            batch_size=batch_size,
+            n_epochs=n_epochs,
+            gamma=gamma,
+            gae_lambda=gae_lambda,
+            clip_range=clip_range,
+            clip_range_vf=clip_range_vf,
+            normalize_advantage=normalize_advantage,
+            ent_coef=ent_coef,
+            vf_coef=vf_coef,
+            max_grad_norm=max_grad_norm,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            target_kl=target_kl,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
+        )
+
+    @classmethod
+    def _check_policy(cls, policy: Any) -> None:
+        fix = (
+            f"{cls.__name__} needs a recurrent (LSTM) policy: use 'MlpLstmPolicy' for flat observations, "
+            "'CnnLstmPolicy' for images or 'MultiInputLstmPolicy' for dict observations"
+        )
+        if isinstance(policy, str):
+            if policy not in cls.policy_aliases:
+                raise ValueError(f"{fix}; got {policy!r}")
+        elif not (isinstance(policy, type) and issubclass(policy, RecurrentActorCriticPolicy)):
+            raise ValueError(f"{fix}, or a subclass of sb3_contrib's RecurrentActorCriticPolicy; got {policy!r}")
+
+    def _check_trial_hyperparameters(self) -> None:
+        check_episodes_per_trial(self.episodes_per_trial)
+        explore = self.explore_episodes
+        if isinstance(explore, bool) or not isinstance(explore, int | np.integer) or explore < 0:
+            raise ValueError(f"explore_episodes must be an integer >= 0 (paper: 3), got {explore!r}")
+        if explore >= self.episodes_per_trial:
+            raise ValueError(
+                f"explore_episodes ({explore}) must be smaller than episodes_per_trial ({self.episodes_per_trial}) "
+                "so that each trial has an exploit episode: lower explore_episodes to at most "
+                f"{self.episodes_per_trial - 1}, or raise episodes_per_trial above {explore}"
+            )
+
+    def _check_trial_env(self, venv: VecEnv) -> None:
+        episodes = trial_episodes_of(venv)
+        if episodes is None:
+            raise ValueError(
+                f"{type(self).__name__} needs trial envs: pass an env id or a callable (it then builds them), or "
+                "wrap each sub-env in sb3_meta.TrialWrapper(env, episodes_per_trial=...)"
+            )
+        if episodes != self.episodes_per_trial:
+            raise ValueError(
+                f"The env's trials have {episodes} episodes but episodes_per_trial={self.episodes_per_trial}: "
+                f"pass episodes_per_trial={episodes}, or wrap the envs with the episodes_per_trial you want"
+            )
+        is_dict = isinstance(self.observation_space, spaces.Dict)
+        if is_dict != issubclass(self.policy_class, RecurrentMultiInputActorCriticPolicy):
+            wanted = "'CnnLstmPolicy' or 'MultiInputLstmPolicy'" if is_dict else "'MlpLstmPolicy'"
+            kind = "a dict (image or dict env)" if is_dict else "a flat vector"
+            if "features_extractor_class" not in self.policy_kwargs:
+                raise ValueError(f"The trial observations are {kind}: use {wanted}, not {self.policy_class.__name__}")
+
+    def _reward_mask_episodes(self) -> int:
+        """Number of leading episodes per trial whose rewards the learner sees as zero (0 in RL²)."""
+        return 0
+
+    def _with_reward_mask(self, venv: VecEnv) -> VecEnv:
+        venv = without_reward_mask(venv)
+        masked = self._reward_mask_episodes()
+        return VecExploreRewardMask(venv, masked) if masked > 0 else venv
+
+    @staticmethod
+    def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
+        venv = BaseAlgorithm._wrap_env(env, verbose, monitor_wrapper)
+        return venv if _is_monitored(venv) else VecMonitor(venv)
+
+    def _setup_model(self) -> None:
+        self._check_trial_hyperparameters()
+        if self.env is not None:
+            self._check_trial_env(self.env)
+            self.env = self._with_reward_mask(self.env)
+        super()._setup_model()
+
+    def set_env(self, env: EnvArg, force_reset: bool = True) -> None:
+        if _is_env_factory(env):
+            self.env_spec = cast(EnvSpec, env)
+            self._eval_envs = {}
+            env = make_trial_vec_env(self.env_spec, self.n_envs, self.episodes_per_trial, self.seed, self.env_kwargs)
+        super().set_env(env, force_reset=force_reset)  # type: ignore[arg-type]
+        assert self.env is not None
+        self._check_trial_env(self.env)
+        self.env = self._with_reward_mask(self.env)
+
+    def learn(
+        self: SelfRL2,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfRL2:
+        if self.eval_freq:
+            callbacks: list[BaseCallback] = [
+                MetaEvalCallback(self.eval_freq, self.held_out_tasks(), verbose=self.verbose)
+            ]
+            if isinstance(callback, list):
+                callbacks += callback
+            elif isinstance(callback, BaseCallback):
+                callbacks.append(callback)
+            elif callback is not None:
+                callbacks.append(ConvertCallback(callback))
+            callback = callbacks
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name or type(self).__name__,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def held_out_tasks(self) -> list[Any]:
+        """The ``n_eval_tasks`` held-out test tasks, drawn once from ``eval_task_seed`` (saved with the model)."""
+        if self.eval_tasks is None:
+            if self.env_spec is None:
+                raise ValueError(
+                    "Held-out tasks are drawn from the env id or callable the model was made with; this model got "
+                    "an env instance: set model.eval_tasks, or call evaluate_meta_policy(model, tasks, eval_env=...)"
+                )
+            self.eval_tasks = draw_held_out_tasks(
+                self.env_spec, self.n_eval_tasks, self.eval_task_seed, self.env_kwargs
+            )
+        return self.eval_tasks
+
+    def _eval_env(self, n_envs: int) -> VecEnv:
+        if self.env_spec is None:
+            raise ValueError(
+                "Evaluation builds its trial envs from the env id or callable the model was made with; this model "
+                "got an env instance: pass eval_env=<a VecEnv of TrialWrapper envs, without reward mask>"
+            )
+        if n_envs not in self._eval_envs:
+            venv = make_trial_vec_env(self.env_spec, n_envs, self.episodes_per_trial, env_kwargs=self.env_kwargs)
+            self._eval_envs[n_envs] = self._wrap_env(venv)
+        return self._eval_envs[n_envs]
+
+    def _evaluate_meta_policy(
+        self, tasks: Sequence[Any], deterministic: bool = False, eval_env: VecEnv | None = None, seed: int | None = None
+    ) -> MetaEvalReport:
+        """One whole trial per task with the hidden state carried (``evaluate_meta_policy``'s RL² part).
+
+        :param tasks: the held-out tasks, one trial each
+        :param deterministic: most likely actions instead of sampled ones (sampling is RL²'s exploration)
+        :param eval_env: a ``VecEnv`` of trial envs (no reward mask) to run the trials in, in chunks of its size;
+            by default built from the model's env id or callable, up to 64 sub-envs
+        :param seed: seed of the trial envs' own randomness (default ``eval_task_seed + 1``, the same at
+            every evaluation)
+        """
+        tasks = list(tasks)
+        if not tasks:
+            raise ValueError("evaluate_meta_policy needs at least one task")
+        venv = eval_env if eval_env is not None else self._eval_env(min(len(tasks), MAX_EVAL_ENVS))
+        seed = self.eval_task_seed + 1 if seed is None else seed
+        returns, stats = [], []
+        for start in range(0, len(tasks), venv.num_envs):
+            chunk_returns, chunk_stats = run_trials(
+                self, venv, tasks[start : start + venv.num_envs], deterministic, seed
+            )
+            returns.append(chunk_returns)
+            stats += chunk_stats
+        return trial_report(np.concatenate(returns), stats, self.explore_episodes)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_eval_envs"]
+
+    @classmethod
+    def load(
+        cls: type[SelfRL2],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: EnvArg = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfRL2:
+        """SB3's ``load``; an env id or callable as ``env`` is built into trial envs as the saved model's were."""
+        n_envs = kwargs.pop("n_envs", None)
+        env_spec = cast(EnvSpec, env) if _is_env_factory(env) else None
+        if env_spec is not None:
+            if isinstance(path, io.BufferedIOBase):
+                path = io.BytesIO(path.read())
+            data, _, _ = load_from_zip_file(path, device=device, custom_objects=custom_objects)
+            if isinstance(path, io.BytesIO):
+                path.seek(0)
+            assert data is not None
+            env = make_trial_vec_env(
+                env_spec,
+                n_envs or data["n_envs"],
+                kwargs.get("episodes_per_trial", data["episodes_per_trial"]),
+                seed=data.get("seed"),
+                env_kwargs=kwargs.get("env_kwargs", data.get("env_kwargs")),
+            )
+        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[arg-type]
+        model._eval_envs = {}
+        if env_spec is not None:
+            model.env_spec = env_spec
+        return model
+
+
+class ERL2(RL2):
+    """E-RL² (Stadie, Yang et al., 2018, Sec. 3.3): RL² whose gradient ignores the explore episodes' rewards.
+
+    The forward pass is RL²'s (the policy sees every reward in its input), but the returns and advantages the
+    learner uses are computed from R(x_i) = Σ_{j≥i} γ^{j−i} r_j · χ_E(x_j), with χ_E = 0 in the first
+    ``explore_episodes`` episodes of each trial and 1 in the exploit episodes: the explore episodes are
+    credited only through the exploit rewards they lead to. The mask is a ``VecExploreRewardMask`` outside the
+    trial envs and their monitor, so the logged returns stay the true ones; it is installed whenever the
+    model is set up, so a loaded ``ERL2`` masks as the saved one did. ``explore_episodes=0`` is plain RL².
+    All parameters are :class:`RL2`'s.
+    """
+
+    def _reward_mask_episodes(self) -> int:
+        return int(self.explore_episodes)
