@@ -2,10 +2,13 @@
 
 from sb3_meta.common.evaluation import MetaEvalReport, evaluate_meta_policy
 from sb3_meta.common.wrappers import TrialWrapper
+from sb3_meta.maml import EMAML, MAML
 from sb3_meta.rl2 import ERL2, RL2
 from sb3_meta.version import __version__
 
 __all__ = [
+    "EMAML",
+    "MAML",
     "ERL2",
     "RL2",
     "TrialWrapper",

@@ -1,0 +1,98 @@
+"""Returns, advantages and the per-task linear-feature baseline of the meta-RL literature.
+
+All arrays are torch tensors laid out ``[rows, time]`` (one row per sub-env, time along the batch) unless said
+otherwise; ``dones[r, t]`` marks that the episode ended with the step at ``t`` (terminated or truncated).
+Nothing here is differentiable on purpose: advantages are constants for the policy gradient.
+"""
+
+from __future__ import annotations
+
+import torch as th
+
+
+def discounted_returns(rewards: th.Tensor, dones: th.Tensor, gamma: float) -> th.Tensor:
+    """Discounted reward-to-go inside each episode; an episode cut by the batch end is not bootstrapped."""
+    returns = th.zeros_like(rewards)
+    running = th.zeros_like(rewards[:, 0])
+    not_done = 1.0 - dones.float()
+    for t in range(rewards.shape[1] - 1, -1, -1):
+        running = rewards[:, t] + gamma * not_done[:, t] * running
+        returns[:, t] = running
+    return returns
+
+
+def generalized_advantages(
+    rewards: th.Tensor,
+    values: th.Tensor,
+    dones: th.Tensor,
+    last_values: th.Tensor,
+    gamma: float,
+    gae_lambda: float,
+) -> tuple[th.Tensor, th.Tensor]:
+    """GAE(γ, λ) (Schulman et al. 2016) and the matching value targets ``advantages + values``.
+
+    :param values: ``V(s_t)`` of the baseline (zeros for no baseline)
+    :param last_values: ``[rows]``, ``V`` of the observation after the batch's last step (bootstrap)
+    """
+    advantages = th.zeros_like(rewards)
+    running = th.zeros_like(last_values)
+    not_done = 1.0 - dones.float()
+    next_values = last_values
+    for t in range(rewards.shape[1] - 1, -1, -1):
+        delta = rewards[:, t] + gamma * not_done[:, t] * next_values - values[:, t]
+        running = delta + gamma * gae_lambda * not_done[:, t] * running
+        advantages[:, t] = running
+        next_values = values[:, t]
+    return advantages, advantages + values
+
+
+def normalize_per_task(advantages: th.Tensor) -> th.Tensor:
+    """Centre and scale each task's batch (``[n_tasks, batch]``) on its own, never across tasks."""
+    mean = advantages.mean(dim=1, keepdim=True)
+    std = advantages.std(dim=1, keepdim=True) if advantages.shape[1] > 1 else th.ones_like(mean)
+    return (advantages - mean) / (std + 1e-8)
+
+
+class LinearFeatureBaseline:
+    """The linear-feature value baseline of Duan et al. (2016), as in MAML and ProMP, fitted per task.
+
+    Features of a step: the flat observation clipped to ±10, its square, the time step within the episode
+    ``t/100`` and its square and cube, and a constant. Observations with more than ``max_obs_features``
+    entries (images) contribute nothing: only the time features are used. Weights come from ridge regression,
+    one solve per task, batched over tasks.
+
+    :param reg_coeff: ridge coefficient (relative to the mean diagonal of the normal matrix)
+    :param max_obs_features: above this observation size only the time features are used
+    """
+
+    def __init__(self, reg_coeff: float = 1e-5, max_obs_features: int = 512) -> None:
+        self.reg_coeff = reg_coeff
+        self.max_obs_features = max_obs_features
+
+    def features(self, flat_observations: th.Tensor, time_steps: th.Tensor) -> th.Tensor:
+        """``[..., obs_dim]`` observations and ``[...]`` time steps → ``[..., n_features]`` (float64)."""
+        t = time_steps.double().unsqueeze(-1) / 100.0
+        parts = [t, t**2, t**3, th.ones_like(t)]
+        if flat_observations.shape[-1] <= self.max_obs_features:
+            obs = flat_observations.double().clamp(-10.0, 10.0)
+            parts = [obs, obs**2, *parts]
+        return th.cat(parts, dim=-1)
+
+    def fit(self, features: th.Tensor, returns: th.Tensor) -> th.Tensor:
+        """Ridge weights ``[n_tasks, n_features]`` from ``[n_tasks, batch, n_features]`` and ``[n_tasks, batch]``."""
+        gram = features.transpose(1, 2) @ features
+        target = features.transpose(1, 2) @ returns.double().unsqueeze(-1)
+        eye = th.eye(gram.shape[-1], dtype=gram.dtype, device=gram.device)
+        scale = gram.diagonal(dim1=1, dim2=2).mean(dim=1).clamp(min=1.0).reshape(-1, 1, 1)
+        reg = self.reg_coeff
+        for _ in range(6):
+            weights = th.linalg.solve(gram + reg * scale * eye, target).squeeze(-1)
+            if th.isfinite(weights).all():
+                return weights
+            reg *= 10.0
+        return th.zeros_like(weights)
+
+    @staticmethod
+    def predict(features: th.Tensor, weights: th.Tensor) -> th.Tensor:
+        """Values ``[n_tasks, batch]`` (float32)."""
+        return (features @ weights.unsqueeze(-1)).squeeze(-1).float()

@@ -1,0 +1,229 @@
+"""The differentiable, task-batched pieces of MAML: policy outputs under substituted parameters, action
+distributions as plain functions, the inner SGD step and the E-MAML exploration surrogate.
+
+Per-task parameters are dicts ``{name: tensor[n_tasks, *shape]}`` over the parameters the inner update moves
+(:func:`adapted_parameter_names`); the others are shared. :func:`task_batched_outputs` runs the policy of every
+task at once with ``torch.func.vmap`` over ``functional_call``. Per-task inner gradients come from one
+``autograd.grad`` of the *sum* of the per-task losses with respect to the stacked parameters: task ``i``'s loss
+depends only on slice ``i``, so slice ``i`` of that gradient is task ``i``'s own gradient.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.preprocessing import preprocess_obs
+from torch import nn
+from torch.func import functional_call, vmap
+
+Observation = th.Tensor | dict[str, th.Tensor]
+Parameters = dict[str, th.Tensor]
+
+#: Parameter-name prefixes of the critic only; the policy-gradient inner loss never moves them.
+CRITIC_PREFIXES = ("value_net.", "mlp_extractor.value_net.", "vf_features_extractor.")
+
+
+def adapted_parameter_names(policy: ActorCriticPolicy) -> list[str]:
+    """Names (as in ``policy.named_parameters()``) of the parameters that the inner update moves."""
+    # ``features_extractor`` is ``pi_features_extractor`` (tied), so the actor's extractor is listed once.
+    return [name for name, _ in policy.named_parameters() if not name.startswith(CRITIC_PREFIXES)]
+
+
+class PolicyOutputs(nn.Module):
+    """``forward(raw observation)`` → the action distribution's inputs (and the value) of an SB3 policy.
+
+    ``functional_call`` only runs ``forward``; this module exposes what the meta-gradient needs from an
+    :class:`~stable_baselines3.common.policies.ActorCriticPolicy` without sampling. Outputs: ``"action"``
+    (logits, or the Gaussian mean), ``"log_std"`` (Gaussian only, broadcast to the mean) and, when
+    ``with_values``, ``"value"``.
+    """
+
+    def __init__(self, policy: ActorCriticPolicy, with_values: bool) -> None:
+        super().__init__()
+        self.policy = policy
+        self.with_values = with_values
+
+    def forward(self, observation: Observation) -> dict[str, th.Tensor]:
+        policy = self.policy
+        features = preprocess_obs(observation, policy.observation_space, normalize_images=policy.normalize_images)
+        extractor = policy.mlp_extractor
+        if policy.share_features_extractor:
+            pi_features = vf_features = policy.features_extractor(features)
+        else:
+            pi_features = policy.pi_features_extractor(features)
+            vf_features = policy.vf_features_extractor(features) if self.with_values else pi_features
+        out = {"action": policy.action_net(extractor.forward_actor(pi_features))}
+        if isinstance(policy.action_space, spaces.Box):
+            out["log_std"] = policy.log_std.expand_as(out["action"])
+        if self.with_values:
+            out["value"] = policy.value_net(extractor.forward_critic(vf_features)).squeeze(-1)
+        return out
+
+
+def _prefixed(params: Parameters) -> Parameters:
+    return {f"policy.{name}": tensor for name, tensor in params.items()}
+
+
+def task_batched_outputs(
+    module: PolicyOutputs, adapted: Parameters, shared: Parameters, observation: Observation
+) -> dict[str, th.Tensor]:
+    """Policy outputs of every task under its own parameters.
+
+    :param adapted: ``{name: [n_tasks, *shape]}``, the parameters the inner update moves
+    :param shared: ``{name: tensor}``, the others, the same for every task
+    :param observation: ``[n_tasks, batch, *obs_shape]`` (or a dict of such tensors)
+    :return: outputs ``[n_tasks, batch, ...]``
+    """
+
+    def one_task(task_params: Parameters, task_obs: Observation) -> dict[str, th.Tensor]:
+        return functional_call(module, (_prefixed(task_params), _prefixed(shared)), (task_obs,))
+
+    return vmap(one_task)(adapted, observation)
+
+
+def stack_for_tasks(params: Parameters, n_tasks: int) -> Parameters:
+    """The same parameters for every task, ``[n_tasks, *shape]``, still a differentiable function of them."""
+    return {name: tensor.unsqueeze(0).expand(n_tasks, *tensor.shape) for name, tensor in params.items()}
+
+
+class ActionDistribution:
+    """Log-probability (summed over action dimensions), entropy and sampling as plain functions of the outputs
+    of :class:`PolicyOutputs`, for ``Discrete``, ``MultiDiscrete``, ``MultiBinary`` and ``Box`` actions.
+
+    SB3's distribution objects keep state and assume a 2-D batch; these work on any leading shape and take an
+    explicit ``torch.Generator``.
+    """
+
+    def __init__(self, action_space: spaces.Space) -> None:
+        self.action_space = action_space
+        if isinstance(action_space, spaces.Discrete):
+            self.kind, self.nvec = "categorical", [int(action_space.n)]
+        elif isinstance(action_space, spaces.MultiDiscrete):
+            self.kind, self.nvec = "categorical", [int(n) for n in action_space.nvec.ravel()]
+        elif isinstance(action_space, spaces.MultiBinary):
+            self.kind, self.nvec = "bernoulli", []
+        elif isinstance(action_space, spaces.Box):
+            self.kind, self.nvec = "gaussian", []
+        else:
+            raise ValueError(
+                f"Unsupported action space {action_space}: use Discrete, MultiDiscrete, MultiBinary or Box"
+            )
+
+    def _log_softmax_parts(self, logits: th.Tensor) -> list[th.Tensor]:
+        return [th.log_softmax(part, dim=-1) for part in th.split(logits, self.nvec, dim=-1)]
+
+    def log_prob(self, outputs: dict[str, th.Tensor], actions: th.Tensor) -> th.Tensor:
+        logits = outputs["action"]
+        if self.kind == "categorical":
+            if isinstance(self.action_space, spaces.Discrete):
+                actions = actions.unsqueeze(-1)
+            parts = self._log_softmax_parts(logits)
+            index = actions.long()
+            return sum(part.gather(-1, index[..., j : j + 1]).squeeze(-1) for j, part in enumerate(parts))  # type: ignore[return-value]
+        if self.kind == "bernoulli":
+            log_p = -nn.functional.binary_cross_entropy_with_logits(logits, actions.float(), reduction="none")
+            return log_p.sum(-1)
+        log_std = outputs["log_std"]
+        z = (actions - logits) * th.exp(-log_std)
+        return (-0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+    def entropy(self, outputs: dict[str, th.Tensor]) -> th.Tensor:
+        logits = outputs["action"]
+        if self.kind == "categorical":
+            return sum(-(part.exp() * part).sum(-1) for part in self._log_softmax_parts(logits))  # type: ignore[return-value]
+        if self.kind == "bernoulli":
+            p = th.sigmoid(logits)
+            return nn.functional.binary_cross_entropy_with_logits(logits, p, reduction="none").sum(-1)
+        return (outputs["log_std"] + 0.5 * (1.0 + math.log(2 * math.pi))).sum(-1)
+
+    def sample(
+        self, outputs: dict[str, th.Tensor], generator: th.Generator | None, deterministic: bool = False
+    ) -> th.Tensor:
+        logits = outputs["action"]
+        if self.kind == "categorical":
+            picks = []
+            for part in th.split(logits, self.nvec, dim=-1):
+                if deterministic:
+                    picks.append(part.argmax(-1))
+                else:
+                    flat = th.softmax(part.reshape(-1, part.shape[-1]), dim=-1)
+                    picks.append(th.multinomial(flat, 1, generator=generator).reshape(part.shape[:-1]))
+            return picks[0] if isinstance(self.action_space, spaces.Discrete) else th.stack(picks, dim=-1)
+        if self.kind == "bernoulli":
+            p = th.sigmoid(logits)
+            if deterministic:
+                return (p > 0.5).float()
+            return (th.rand(p.shape, generator=generator, device=p.device) < p).float()
+        if deterministic:
+            return logits
+        noise = th.randn(logits.shape, generator=generator, device=logits.device)
+        return logits + noise * outputs["log_std"].exp()
+
+
+def inner_sgd_step(
+    params: Parameters,
+    task_losses: th.Tensor,
+    inner_lrs: th.Tensor | float,
+    max_grad_norm: float | None,
+    first_order: bool,
+) -> tuple[Parameters, th.Tensor]:
+    """One differentiable SGD step per task: θ_{k+1} = θ_k − α ⊙ clip(∇ L_task(θ_k)).
+
+    :param params: per-task parameters ``[n_tasks, *shape]`` (part of the autograd graph of θ)
+    :param task_losses: ``[n_tasks]``, task ``i``'s loss depends on slice ``i`` of ``params`` only
+    :param inner_lrs: one step size for all, or one per parameter tensor (learned, "Meta-SGD")
+    :param max_grad_norm: per-task clipping of the whole gradient's norm; ``None``: off
+    :param first_order: drop the dependence of the gradient on θ (first-order MAML)
+    :return: the new per-task parameters and the per-task gradient norms (detached)
+    """
+    names = list(params)
+    grads = th.autograd.grad(
+        task_losses.sum(),
+        [params[name] for name in names],
+        create_graph=not first_order,
+        retain_graph=True,  # the forward's graph still feeds the E-MAML term and the value loss
+        allow_unused=True,
+        materialize_grads=True,
+    )
+    if first_order:
+        grads = tuple(g.detach() for g in grads)
+    n_tasks = task_losses.shape[0]
+    norms = th.sqrt(sum(g.reshape(n_tasks, -1).pow(2).sum(1) for g in grads))  # type: ignore[arg-type]
+    if max_grad_norm is not None:
+        scale = th.clamp(max_grad_norm / (norms + 1e-6), max=1.0)
+        grads = tuple(g * scale.reshape(n_tasks, *([1] * (g.dim() - 1))) for g in grads)
+    updated = {}
+    for j, (name, grad) in enumerate(zip(names, grads, strict=True)):
+        lr = inner_lrs[j] if isinstance(inner_lrs, th.Tensor) else inner_lrs
+        updated[name] = params[name] - lr * grad
+    return updated, norms.detach()
+
+
+def leave_one_out_mean(values: th.Tensor) -> th.Tensor:
+    """For each entry, the mean of the *other* entries (0 when there is a single entry)."""
+    n = values.shape[0]
+    if n < 2:
+        return th.zeros_like(values)
+    return (values.sum() - values) / (n - 1)
+
+
+def exploration_surrogate(pre_update_log_probs: Sequence[th.Tensor], post_update_returns: th.Tensor) -> th.Tensor:
+    """The E-MAML term of the paper's Eq. 4 as a surrogate whose gradient is the term (for λ = 1).
+
+    mean over tasks of (R̂_post − b) · Σ_{k} Σ_{t ∈ D_k} log π_{θ_k(θ)}(ā_t | s̄_t)
+
+    :param pre_update_log_probs: one ``[n_tasks, batch]`` tensor per pre-update batch D_k, each under the
+        parameters θ_k(θ) that sampled it, differentiable in θ; summed over the *whole* batch, because the inner
+        update depends on the whole batch (a mean would rescale λ by the batch size)
+    :param post_update_returns: ``[n_tasks]``, the task's post-update return R̂_post; detached here
+    :return: a scalar to *maximise*
+    """
+    returns = post_update_returns.detach()
+    # b: leave-one-out mean, independent of this task's pre-update samples, so E[b ∇log P(D)] = 0 (unbiased).
+    weight = returns - leave_one_out_mean(returns)
+    log_prob_of_batches = sum(log_probs.sum(dim=1) for log_probs in pre_update_log_probs)
+    return (weight * log_prob_of_batches).mean()

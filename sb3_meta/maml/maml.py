@@ -1,0 +1,565 @@
+"""MAML for reinforcement learning (Finn et al. 2017) on Stable-Baselines3's plumbing."""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, ConvertCallback
+from stable_baselines3.common.policies import (
+    ActorCriticCnnPolicy,
+    ActorCriticPolicy,
+    BasePolicy,
+    MultiInputActorCriticPolicy,
+)
+from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
+from stable_baselines3.common.utils import safe_mean
+
+from sb3_meta.common.evaluation import MetaEvalReport
+from sb3_meta.common.functional import (
+    ActionDistribution,
+    Parameters,
+    PolicyOutputs,
+    adapted_parameter_names,
+    exploration_surrogate,
+    inner_sgd_step,
+    stack_for_tasks,
+    task_batched_outputs,
+)
+from sb3_meta.maml.callbacks import MAMLEvalCallback
+from sb3_meta.maml.meta_env import MetaEnvMixin
+from sb3_meta.maml.objective import (
+    BASELINES,
+    POLICY_GRADIENT_ALGOS,
+    AdvantageEstimator,
+    MetaBatch,
+    TaskBatch,
+    policy_gradient_surrogate,
+)
+from sb3_meta.maml.sampling import StepHook, TaskSampler
+
+SelfMAML = TypeVar("SelfMAML", bound="MAML")
+
+
+class MAML(MetaEnvMixin, BaseAlgorithm):
+    """Model-Agnostic Meta-Learning for RL (Finn et al. 2017), as described in Stadie, Yang et al., "Some
+    Considerations on Learning to Explore via Meta-Reinforcement Learning" (2018), Section 3. It ascends the
+    post-update return J(θ) = E_task E_{τ̄∼π_θ} E_{τ∼π_U(θ,τ̄)} R(τ) with the left term of Eq. 4, which treats
+    the inner update U as deterministic. :class:`~sb3_meta.EMAML` adds the right term.
+
+    One meta-iteration: ``n_tasks`` tasks; per task a fresh pre-update batch of ``n_steps_per_task`` steps,
+    ``inner_steps`` differentiable SGD steps of ``inner_algo`` (all tasks batched with ``torch.func``), a
+    post-update batch under the adapted parameters, then ``meta_steps`` epochs of ``meta_algo`` with Adam,
+    differentiating through the inner update. ``num_timesteps`` counts pre- and post-update steps.
+
+    :param policy: ``"MlpPolicy"``, ``"CnnPolicy"``, ``"MultiInputPolicy"`` or an ``ActorCriticPolicy`` class
+    :param env: a registered env id (``"module:Id"`` too), a callable making one env, or a ``VecEnv`` of
+        ``n_tasks * envs_per_task`` sub-envs; ``env.unwrapped`` must have ``sample_tasks(n)`` and ``set_task``
+    :param n_tasks: tasks per meta-iteration (paper: 32)
+    :param n_steps_per_task: env steps per task of each pre-update batch and of the post-update batch
+        (paper: 500); each sub-env runs ``n_steps_per_task // envs_per_task`` of them
+    :param envs_per_task: parallel sub-envs per task. 4 (128 envs at 32 tasks, the top of the paper's 40-128
+        samplers) keeps a Krazy World episode mostly inside one batch while cutting Python steps 4-fold
+    :param inner_algo: inner loss, ``"vpg"`` (mean over the task's batch of −log π·Â) or ``"ppo"`` (clipped
+        surrogate, ratio against the sampling parameters)
+    :param inner_lr: inner SGD step size α. Tuned: 0.1 (the paper's 0.01 barely moves a freshly initialised
+        policy on Krazy World within one step, so the post-update return equals the pre-update one)
+    :param inner_steps: inner gradient steps (paper: 1)
+    :param learn_inner_lr: learn one step size per parameter tensor with the meta-update ("Meta-SGD")
+    :param first_order: drop the second-order terms (the Jacobian of U) from the meta-gradient
+    :param simple_sampling: reuse the first pre-update batch for every inner step instead of sampling a fresh
+        batch under each θ_k (the paper's option for an inner PPO)
+    :param meta_algo: outer loss on the post-update batch, ``"ppo"`` (default, the paper's) or ``"vpg"``
+    :param learning_rate: Adam step size β of the meta-update (paper: 1e-3), or a schedule
+    :param meta_steps: epochs of the meta-update over the same data, each re-running the inner update from the
+        current θ on the same pre-update batches; more than 1 needs ``meta_algo="ppo"``. Tuned: 5 (paper 1-20)
+    :param clip_range: PPO clip range ε, inner and outer (paper: 0.2)
+    :param ent_coef: entropy bonus of the meta loss, on the post-update policy (paper: 1e-3)
+    :param vf_coef: weight of the critic's squared error in the meta loss; used only with
+        ``baseline="critic"`` (the paper disables the value baseline, its vf coef 0)
+    :param gamma: discount factor (paper: tuned in 0-1; 0.99 here)
+    :param gae_lambda: GAE λ (paper: 0.997); 1 gives discounted returns minus the baseline
+    :param baseline: ``"none"``, ``"linear"`` (a linear-feature baseline fitted per task, default, as MAML
+        and ProMP) or ``"critic"`` (the policy's value head, trained with ``vf_coef``)
+    :param normalize_advantage: normalise advantages per task batch (never across tasks)
+    :param max_grad_norm: clipping of the meta-gradient's norm (paper: 0.9-1.0); ``None``: off
+    :param inner_max_grad_norm: per-task clipping of the inner gradient's norm; ``None`` (default): off
+    :param exploration_weight: λ of the E-MAML term; 0 in MAML, use :class:`~sb3_meta.EMAML` otherwise
+    :param eval_freq: every this many env steps, evaluate on ``n_eval_tasks`` held-out tasks (the paper's
+        test protocol, one inner step) and log ``eval/*``; 0 turns it off
+    :param n_eval_tasks: held-out tasks, drawn once from a separate seed (paper: 64)
+    :param stats_window_size: window of the rollout logging averages
+    :param tensorboard_log: log folder for TensorBoard
+    :param policy_kwargs: keyword arguments of the policy class
+    :param verbose: 0 none, 1 training information, 2 debug
+    :param seed: seed of the pseudo-random generators
+    :param device: torch device
+    :param _init_setup_model: build the networks on construction
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": ActorCriticPolicy,
+        "CnnPolicy": ActorCriticCnnPolicy,
+        "MultiInputPolicy": MultiInputActorCriticPolicy,
+    }
+    policy: ActorCriticPolicy
+    _allows_exploration: ClassVar[bool] = False
+
+    def __init__(
+        self,
+        policy: str | type[ActorCriticPolicy],
+        env: Any,
+        n_tasks: int = 32,
+        n_steps_per_task: int = 500,
+        envs_per_task: int = 4,
+        inner_algo: str = "vpg",
+        inner_lr: float = 0.1,
+        inner_steps: int = 1,
+        learn_inner_lr: bool = False,
+        first_order: bool = False,
+        simple_sampling: bool = False,
+        meta_algo: str = "ppo",
+        learning_rate: float | Schedule = 1e-3,
+        meta_steps: int = 5,
+        clip_range: float = 0.2,
+        ent_coef: float = 1e-3,
+        vf_coef: float = 0.5,
+        gamma: float = 0.99,
+        gae_lambda: float = 0.997,
+        baseline: str = "linear",
+        normalize_advantage: bool = True,
+        max_grad_norm: float | None = 1.0,
+        inner_max_grad_norm: float | None = None,
+        exploration_weight: float = 0.0,
+        eval_freq: int = 100_000,
+        n_eval_tasks: int = 64,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        self.n_tasks = n_tasks
+        self.n_steps_per_task = n_steps_per_task
+        self.envs_per_task = envs_per_task
+        self.inner_algo = inner_algo
+        self.inner_lr = inner_lr
+        self.inner_steps = inner_steps
+        self.learn_inner_lr = learn_inner_lr
+        self.first_order = first_order
+        self.simple_sampling = simple_sampling
+        self.meta_algo = meta_algo
+        self.meta_steps = meta_steps
+        self.clip_range = clip_range
+        self.ent_coef = ent_coef
+        self.vf_coef = vf_coef
+        self.gamma = gamma
+        self.gae_lambda = gae_lambda
+        self.baseline = baseline
+        self.normalize_advantage = normalize_advantage
+        self.max_grad_norm = max_grad_norm
+        self.inner_max_grad_norm = inner_max_grad_norm
+        self.exploration_weight = exploration_weight
+        self.eval_freq = eval_freq
+        self.n_eval_tasks = n_eval_tasks
+        self._env_spec: Any = None
+        self._meta_algorithm = type(self).__name__  # checked by load()
+        if _init_setup_model:
+            self._check_hyperparameters(learning_rate)
+        venv = None if env is None else self._make_meta_env(env, seed)
+        super().__init__(
+            policy=policy,
+            env=venv,
+            learning_rate=learning_rate,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=True,
+            monitor_wrapper=False,
+            seed=seed,
+            supported_action_spaces=(spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary),
+        )
+        if _init_setup_model:
+            self._setup_model()
+
+    def _check_hyperparameters(self, learning_rate: float | Schedule) -> None:
+        def positive(name: str, value: float) -> None:
+            if not value > 0:
+                raise ValueError(f"{name} must be positive, got {value!r}")
+
+        for name in ("n_tasks", "n_steps_per_task", "envs_per_task", "inner_steps", "meta_steps", "n_eval_tasks"):
+            value = getattr(self, name)
+            if not isinstance(value, int | np.integer) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.n_steps_per_task < self.envs_per_task:
+            raise ValueError(
+                f"n_steps_per_task ({self.n_steps_per_task}) is smaller than envs_per_task ({self.envs_per_task}): "
+                "every sub-env needs at least one step; raise n_steps_per_task or lower envs_per_task"
+            )
+        positive("inner_lr", self.inner_lr)
+        if not callable(learning_rate):
+            positive("learning_rate", learning_rate)
+        positive("clip_range", self.clip_range)
+        for name, value, choices in (
+            ("inner_algo", self.inner_algo, POLICY_GRADIENT_ALGOS),
+            ("meta_algo", self.meta_algo, POLICY_GRADIENT_ALGOS),
+            ("baseline", self.baseline, BASELINES),
+        ):
+            if value not in choices:
+                raise ValueError(f"Unknown {name} {value!r}: choose one of {', '.join(map(repr, choices))}")
+        if self.meta_algo == "vpg" and self.meta_steps > 1:
+            raise ValueError(
+                f"meta_steps={self.meta_steps} with meta_algo='vpg': several meta gradient steps on the same data "
+                "need PPO's ratio (paper, Appendix B); set meta_algo='ppo' or meta_steps=1"
+            )
+        if self.baseline == "critic" and not self.vf_coef > 0:
+            raise ValueError("baseline='critic' trains the value head with vf_coef: set vf_coef > 0")
+        for name in ("max_grad_norm", "inner_max_grad_norm"):
+            value = getattr(self, name)
+            if value is not None:
+                positive(name, value)
+        if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.gae_lambda <= 1.0):
+            raise ValueError(f"gamma and gae_lambda must lie in [0, 1], got {self.gamma}, {self.gae_lambda}")
+        if not math.isfinite(self.exploration_weight):
+            raise ValueError(f"exploration_weight must be finite, got {self.exploration_weight}")
+        if self.exploration_weight != 0 and not self._allows_exploration:
+            raise ValueError("MAML has no exploration term: use EMAML(exploration_weight=...) for λ != 0")
+        if self.eval_freq < 0:
+            raise ValueError(f"eval_freq must be >= 0 (0 turns evaluation off), got {self.eval_freq}")
+
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        if self.policy_kwargs.get("use_sde", False):
+            raise ValueError("MAML does not support gSDE: drop use_sde from policy_kwargs")
+        self.policy = self.policy_class(  # type: ignore[assignment]
+            self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
+        )
+        self.policy = self.policy.to(self.device)
+        self._adapted_names = adapted_parameter_names(self.policy)
+        self.inner_lrs: th.Tensor | None = None
+        if self.learn_inner_lr:
+            self.inner_lrs = th.full((len(self._adapted_names),), float(self.inner_lr), device=self.device)
+            self.inner_lrs.requires_grad_(True)
+            self.policy.optimizer.add_param_group({"params": [self.inner_lrs]})
+        self._distribution = ActionDistribution(self.action_space)
+        self._outputs = PolicyOutputs(self.policy, with_values=self.baseline == "critic")
+        self._advantages = AdvantageEstimator(
+            self.baseline, self.gamma, self.gae_lambda, self.normalize_advantage, self.observation_space
+        )
+        self._sampler = TaskSampler(
+            self._outputs,
+            self._distribution,
+            self.envs_per_task,
+            self.n_steps_per_task // self.envs_per_task,
+            bootstrap_gamma=self.gamma if self.baseline == "critic" else None,
+        )
+        seed = self.seed if self.seed is not None else int(np.random.default_rng().integers(2**31))
+        self._generator = th.Generator(device=self.device).manual_seed(seed)
+        self._eval_seed = seed + 1_000_003
+        self._eval_generator = th.Generator(device=self.device).manual_seed(self._eval_seed)
+        self._timings = {"sampling": 0.0, "inner_update": 0.0, "meta_update": 0.0}
+        self._aux_envs: dict[int, Any] = {}
+        self._eval_tasks: list[Any] | None = None
+
+    def _excluded_save_params(self) -> list[str]:
+        return [
+            *super()._excluded_save_params(),
+            *("_outputs", "_sampler", "_distribution", "_advantages", "_generator", "_eval_generator"),
+            *("_aux_envs", "_eval_tasks", "_env_spec", "_adapted_names", "_timings"),
+        ]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "policy.optimizer"], (["inner_lrs"] if self.learn_inner_lr else [])
+
+    # ---------------------------------------------------------------- the inner update and the meta-objective
+
+    def _theta(self) -> tuple[Parameters, Parameters]:
+        """θ split into the parameters the inner update moves and the others (live tensors)."""
+        named = dict(self.policy.named_parameters())
+        adapted: Parameters = {name: named[name] for name in self._adapted_names}
+        return adapted, {name: p for name, p in named.items() if name not in adapted}
+
+    def _inner_step(
+        self, params: Parameters, shared: Parameters, batch: TaskBatch, first_order: bool
+    ) -> tuple[Parameters, dict[str, th.Tensor]]:
+        """θ_{k+1} = θ_k + α ∇_θk surrogate_inner(θ_k; D_k), for every task at once."""
+        outputs = task_batched_outputs(self._outputs, params, shared, batch.observations)
+        log_probs = self._distribution.log_prob(outputs, batch.actions)
+        surrogate, _ = policy_gradient_surrogate(log_probs, batch, self.inner_algo, self.clip_range)
+        lrs = self.inner_lrs if self.inner_lrs is not None else self.inner_lr
+        new_params, _ = inner_sgd_step(params, -surrogate, lrs, self.inner_max_grad_norm, first_order)
+        return new_params, {"log_probs": log_probs, "loss": -surrogate.mean(), **outputs}
+
+    def _meta_objective(self, data: MetaBatch) -> tuple[th.Tensor, dict[str, float]]:
+        """The meta loss whose negative gradient in θ is the meta-gradient estimate."""
+        theta, shared = self._theta()
+        params = stack_for_tasks(theta, len(data.tasks))
+        start = time.perf_counter()
+        exploration_log_probs, value_errors, inner_losses = [], [], []
+        for k in range(self.inner_steps):
+            batch = data.pre_update[0 if self.simple_sampling else k]
+            params, inner = self._inner_step(params, shared, batch, self.first_order)
+            inner_losses.append(inner["loss"].item())
+            if not self.simple_sampling or k == 0:
+                # log π_{θ_k(θ)}(ā) of the batch that θ_k sampled, still a function of θ through θ_k
+                exploration_log_probs.append(inner["log_probs"])
+            if "value" in inner:
+                value_errors.append((inner["value"] - batch.returns).pow(2).mean())
+        self._timings["inner_update"] += time.perf_counter() - start
+        post = data.post_update
+        outputs = task_batched_outputs(self._outputs, params, shared, post.observations)
+        log_probs = self._distribution.log_prob(outputs, post.actions)
+        # The MAML term (Eq. 4, left): the policy gradient at θ′ = U(θ, τ̄), differentiated through U.
+        surrogate, clip_fraction = policy_gradient_surrogate(log_probs, post, self.meta_algo, self.clip_range)
+        entropy = self._distribution.entropy(outputs).mean()
+        loss = -surrogate.mean() - self.ent_coef * entropy
+        logs = {"meta_loss": -surrogate.mean().item(), "entropy": entropy.item(), "clip_fraction": clip_fraction.item()}
+        logs["inner_loss"] = float(np.mean(inner_losses))
+        if "value" in outputs:
+            value_errors.append((outputs["value"] - post.returns).pow(2).mean())
+            value_loss = th.stack(value_errors).mean()
+            loss = loss + self.vf_coef * value_loss
+            logs["value_loss"] = value_loss.item()
+        if self.exploration_weight != 0:
+            # The E-MAML term (Eq. 4, right): λ (R̂_post − b) Σ_{τ̄ ∈ D_pre} ∇θ log π_θ(τ̄). R̂_post is the task's
+            # post-update reward per step: the outer surrogate above is a mean over steps, so this keeps the
+            # two terms of Eq. 4 (whose MAML term is per trajectory) in their relative weight.
+            exploration = exploration_surrogate(exploration_log_probs, post.rollout.reward_per_step())
+            loss = loss - self.exploration_weight * exploration
+            logs["exploration_term"] = self.exploration_weight * exploration.item()
+        return loss, logs
+
+    # ---------------------------------------------------------------------------------------- sampling
+
+    def _adapt_on(
+        self,
+        venv: Any,
+        tasks: list[Any],
+        inner_steps: int,
+        generator: th.Generator,
+        on_step: StepHook | None = None,
+    ) -> tuple[list[TaskBatch], Parameters] | None:
+        """Pre-update batches and the (detached) adapted parameters of ``tasks``; ``None`` if a callback stopped."""
+        theta, shared = self._theta()
+        theta = {name: p.detach().requires_grad_(True) for name, p in theta.items()}
+        shared = {name: p.detach() for name, p in shared.items()}
+        batches: list[TaskBatch] = []
+        params: Parameters | None = None
+        n_batches = 1 if self.simple_sampling else inner_steps
+        for k in range(inner_steps):
+            if k < n_batches:
+                start = time.perf_counter()
+                rollout = self._sampler.collect(venv, tasks, params, shared, generator, on_step=on_step)
+                self._timings["sampling"] += time.perf_counter() - start
+                if rollout is None:
+                    return None
+                batches.append(self._advantages(rollout))
+            start = time.perf_counter()
+            with th.enable_grad():
+                current = stack_for_tasks(theta, len(tasks)) if params is None else params
+                new_params, _ = self._inner_step(current, shared, batches[min(k, n_batches - 1)], first_order=True)
+            params = {name: p.detach().requires_grad_(True) for name, p in new_params.items()}
+            self._timings["inner_update"] += time.perf_counter() - start
+        assert params is not None
+        return batches, {name: p.detach() for name, p in params.items()}
+
+    def _collect_meta_batch(
+        self,
+        venv: Any,
+        tasks: list[Any],
+        inner_steps: int,
+        generator: th.Generator,
+        on_step: StepHook | None = None,
+        deterministic: bool = False,
+    ) -> MetaBatch | None:
+        adapted = self._adapt_on(venv, tasks, inner_steps, generator, on_step)
+        if adapted is None:
+            return None
+        pre_batches, params = adapted
+        start = time.perf_counter()
+        shared = {name: p.detach() for name, p in self._theta()[1].items()}
+        post = self._sampler.collect(venv, tasks, params, shared, generator, deterministic, on_step)
+        self._timings["sampling"] += time.perf_counter() - start
+        if post is None:
+            return None
+        post_batch = self._advantages(post, fit_on=[batch.rollout for batch in pre_batches])
+        return MetaBatch(tasks=tasks, pre_update=pre_batches, post_update=post_batch)
+
+    def _sample_training_tasks(self) -> list[Any]:
+        venv = self._require_env()
+        if self._last_obs is None:  # apply the pending seeds before the first task draw
+            self._last_obs = venv.reset()  # type: ignore[assignment]
+        return list(venv.env_method("sample_tasks", self.n_tasks, indices=[0])[0])
+
+    # -------------------------------------------------------------------------------------- public API
+
+    def estimate_meta_gradient(self) -> th.Tensor:
+        """One meta-gradient estimate at the current θ, from a fresh meta-batch, without stepping.
+
+        :return: the ascent direction on J, flat over ``self.policy.parameters()`` (zeros where a parameter gets
+            no gradient); the learned inner step sizes, if any, are not included. The first epoch of
+            ``learn()``'s meta-update follows exactly this estimate.
+        """
+        data = self._collect_meta_batch(
+            self._require_env(), self._sample_training_tasks(), self.inner_steps, self._generator
+        )
+        assert data is not None
+        loss, _ = self._meta_objective(data)
+        params = list(self.policy.parameters())
+        grads = th.autograd.grad(loss, params, allow_unused=True, materialize_grads=True)
+        return -th.cat([g.reshape(-1) for g in grads]).detach()
+
+    def adapt(self, task: Any, seed: int | None = None) -> ActorCriticPolicy:
+        """Run the inner update on ``task`` (fresh pre-update sampling, ``inner_steps`` steps).
+
+        :param seed: seeds the pre-update sampling (actions and env resets) for a reproducible adaptation
+        :return: a copy of the policy with the adapted parameters; it has SB3's ``predict``
+        """
+        generator = self._generator if seed is None else th.Generator(device=self.device).manual_seed(seed)
+        venv, tasks = self._env_for_tasks([task])[0]
+        if seed is not None:
+            venv.seed(seed)
+        adapted = self._adapt_on(venv, tasks, self.inner_steps, generator)
+        assert adapted is not None
+        policy = copy.deepcopy(self.policy)
+        with th.no_grad():
+            for name, parameter in policy.named_parameters():
+                if name in adapted[1]:
+                    parameter.copy_(adapted[1][name][0])
+        policy.set_training_mode(False)
+        return policy
+
+    def _evaluate_meta_policy(self, tasks: list[Any], deterministic: bool = False) -> MetaEvalReport:
+        """The paper's test protocol (Appendix C): per task one inner step from fresh pre-update samples, then a
+        post-update batch; returns are mean episode returns, heuristics from the post-update episodes."""
+        pre, post, stats = [], [], []
+        for venv, chunk in self._env_for_tasks(tasks):
+            data = self._collect_meta_batch(venv, chunk, 1, self._eval_generator, deterministic=deterministic)
+            assert data is not None
+            pre.append(data.pre_update[0].rollout.mean_episode_returns())
+            post.append(data.post_update.rollout.mean_episode_returns())
+            stats.extend(data.post_update.rollout.episode_stats)
+        n = len(tasks)
+        from sb3_meta.common.evaluation import heuristics_from_episode_stats
+
+        return MetaEvalReport(
+            pre_update_returns=np.concatenate(pre)[:n],
+            post_update_returns=np.concatenate(post)[:n],
+            heuristics={key: value[:n] for key, value in heuristics_from_episode_stats(stats[:n]).items()},
+        )
+
+    # ------------------------------------------------------------------------------------------ learning
+
+    def _meta_update(self, data: MetaBatch) -> dict[str, float]:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        logs: dict[str, float] = {}
+        trainable = [p for group in self.policy.optimizer.param_groups for p in group["params"]]
+        for epoch in range(self.meta_steps):
+            loss, epoch_logs = self._meta_objective(data)
+            start = time.perf_counter()
+            self.policy.optimizer.zero_grad()
+            loss.backward()
+            if self.max_grad_norm is not None:
+                epoch_logs["grad_norm"] = th.nn.utils.clip_grad_norm_(trainable, self.max_grad_norm).item()
+            self.policy.optimizer.step()
+            self._timings["meta_update"] += time.perf_counter() - start
+            logs = epoch_logs if epoch == 0 else {**logs, "clip_fraction": epoch_logs["clip_fraction"]}
+        self._n_updates += self.meta_steps
+        return logs
+
+    def learn(
+        self: SelfMAML,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "MAML",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfMAML:
+        """Meta-train for ``total_timesteps`` env steps (pre- and post-update sampling both count).
+
+        :param log_interval: dump the logs every this many meta-iterations
+        """
+        self._require_env()
+        if self.eval_freq > 0:
+            callback = self._with_eval_callback(callback)
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        iteration = 0
+        while self.num_timesteps < total_timesteps:
+            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+            callback.on_rollout_start()
+            self._timings = dict.fromkeys(self._timings, 0.0)
+            data = self._collect_meta_batch(
+                self._require_env(),
+                self._sample_training_tasks(),
+                self.inner_steps,
+                self._generator,
+                on_step=lambda frame: self._on_env_step(callback, frame),
+            )
+            if data is None:
+                break
+            callback.on_rollout_end()
+            logs = self._meta_update(data)
+            iteration += 1
+            self._record_iteration(data, logs)
+            if log_interval is not None and iteration % log_interval == 0:
+                self.dump_logs(iteration)
+        callback.on_training_end()
+        return self
+
+    def _with_eval_callback(self, callback: MaybeCallback) -> MaybeCallback:
+        evaluation = MAMLEvalCallback(self.eval_freq)
+        if callback is None:
+            return evaluation
+        if isinstance(callback, list):
+            return [*callback, evaluation]
+        return [callback if isinstance(callback, BaseCallback) else ConvertCallback(callback), evaluation]
+
+    def _on_env_step(self, callback: BaseCallback, frame: dict[str, Any]) -> bool:
+        self.num_timesteps += frame["venv"].num_envs
+        callback.update_locals(frame)
+        if not callback.on_step():
+            return False
+        self._update_info_buffer(frame["infos"], frame["dones"])
+        return True
+
+    def _record_iteration(self, data: MetaBatch, logs: dict[str, float]) -> None:
+        record = self.logger.record
+        record("rollout/pre_update_return", float(np.mean(data.pre_update[0].rollout.mean_episode_returns())))
+        record("rollout/post_update_return", float(np.mean(data.post_update.rollout.mean_episode_returns())))
+        for key, value in logs.items():
+            record(f"train/{key}", value)
+        if self.inner_lrs is not None:
+            record("train/inner_lr", self.inner_lrs.detach().mean().item())
+        record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for key, seconds in self._timings.items():
+            record(f"time/{key}_s", seconds)
+
+    def dump_logs(self, iteration: int = 0) -> None:
+        """Write the logs (SB3's on-policy layout plus the meta-RL entries recorded during the iteration)."""
+        time_elapsed = max((time.time_ns() - self.start_time) / 1e9, 1e-9)
+        fps = int((self.num_timesteps - self._num_timesteps_at_start) / time_elapsed)
+        if iteration > 0:
+            self.logger.record("time/iterations", iteration, exclude="tensorboard")
+        if self.ep_info_buffer:
+            self.logger.record("rollout/ep_rew_mean", safe_mean([info["r"] for info in self.ep_info_buffer]))
+            self.logger.record("rollout/ep_len_mean", safe_mean([info["l"] for info in self.ep_info_buffer]))
+        self.logger.record("time/fps", fps)
+        self.logger.record("time/time_elapsed", int(time_elapsed), exclude="tensorboard")
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(step=self.num_timesteps)

@@ -1,0 +1,142 @@
+"""Task batches with their advantages, and the policy-gradient surrogates of the inner and outer losses."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, cast
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import preprocess_obs
+
+from sb3_meta.common.baselines import (
+    LinearFeatureBaseline,
+    discounted_returns,
+    generalized_advantages,
+    normalize_per_task,
+)
+from sb3_meta.common.functional import Observation
+from sb3_meta.maml.sampling import Rollout
+
+BASELINES = ("none", "linear", "critic")
+POLICY_GRADIENT_ALGOS = ("vpg", "ppo")
+
+
+@dataclass
+class TaskBatch:
+    """One sampled batch per task, ``[n_tasks, n_steps, ...]``, ready for a policy-gradient loss.
+
+    ``advantages`` are constants (computed without gradient); ``returns`` are the value targets of a critic;
+    ``log_probs`` are the log-probabilities at sampling time (the PPO ratios' denominators).
+    """
+
+    observations: Observation
+    actions: th.Tensor
+    log_probs: th.Tensor
+    advantages: th.Tensor
+    returns: th.Tensor
+    rollout: Rollout
+
+
+@dataclass
+class MetaBatch:
+    """A meta-iteration's data: the tasks, the pre-update batch of every inner step, the post-update batch."""
+
+    tasks: list[Any]
+    pre_update: list[TaskBatch]
+    post_update: TaskBatch
+
+
+def flat_features(observations: Observation, observation_space: spaces.Space) -> th.Tensor:
+    """``[n_tasks, n_steps, ...]`` observations → ``[n_tasks, n_steps, d]`` floats, preprocessed as SB3 does."""
+    if isinstance(observations, dict):
+        sub_spaces = cast(spaces.Dict, observation_space).spaces
+        return th.cat([flat_features(observations[key], sub_spaces[key]) for key in observations], dim=-1)
+    n_tasks, n_steps = observations.shape[:2]
+    flat = preprocess_obs(observations.reshape(n_tasks * n_steps, *observations.shape[2:]), observation_space)
+    return cast(th.Tensor, flat).reshape(n_tasks, n_steps, -1)
+
+
+class AdvantageEstimator:
+    """Turns a :class:`Rollout` into a :class:`TaskBatch`: GAE(γ, λ) over the chosen baseline, optionally
+    normalised per task batch.
+
+    - ``"none"``: V = 0, so the advantage is the (γλ-discounted) reward-to-go.
+    - ``"linear"``: :class:`~sb3_meta.common.baselines.LinearFeatureBaseline` fitted per task. A pre-update
+      batch is fitted on itself (any function of the batch is a valid inner update U, so this biases nothing
+      in ∇J); the post-update batch uses the fit on the task's *pre-update* batches, which are independent of
+      the post-update samples given θ′, so the MAML term stays unbiased (an in-sample fit would bias it).
+    - ``"critic"``: the policy's value head, evaluated at sampling time under the sampling parameters.
+    """
+
+    def __init__(
+        self,
+        baseline: str,
+        gamma: float,
+        gae_lambda: float,
+        normalize_advantage: bool,
+        observation_space: spaces.Space,
+    ) -> None:
+        self.baseline = baseline
+        self.gamma = gamma
+        self.gae_lambda = gae_lambda
+        self.normalize_advantage = normalize_advantage
+        self.observation_space = observation_space
+        self.linear = LinearFeatureBaseline()
+
+    def _linear_features(self, rollout: Rollout) -> th.Tensor:
+        flat = flat_features(rollout.observations, self.observation_space)
+        return self.linear.features(flat, rollout.rows_to_tasks(rollout.time_steps))
+
+    def _linear_targets(self, rollout: Rollout) -> th.Tensor:
+        return rollout.rows_to_tasks(discounted_returns(rollout.rewards, rollout.dones, self.gamma))
+
+    def __call__(self, rollout: Rollout, fit_on: list[Rollout] | None = None) -> TaskBatch:
+        """:param fit_on: for the linear baseline, the rollouts to fit on (``None``: the rollout itself)"""
+        rows = rollout.rewards.shape
+        if self.baseline == "critic" and rollout.values is not None and rollout.last_values is not None:
+            values, last_values = rollout.values, rollout.last_values
+        elif self.baseline == "linear":
+            sources = [rollout] if fit_on is None else fit_on
+            weights = self.linear.fit(
+                th.cat([self._linear_features(source) for source in sources], dim=1),
+                th.cat([self._linear_targets(source) for source in sources], dim=1),
+            )
+            values = self.linear.predict(self._linear_features(rollout), weights).reshape(rows)
+            last_values = th.zeros_like(values[:, 0])  # a batch end is a cut, not bootstrapped
+        else:
+            values = th.zeros(rows, device=rollout.rewards.device)
+            last_values = values[:, 0]
+        advantages, returns = generalized_advantages(
+            rollout.rewards, values, rollout.dones, last_values, self.gamma, self.gae_lambda
+        )
+        task_advantages = rollout.rows_to_tasks(advantages)
+        if self.normalize_advantage:
+            task_advantages = normalize_per_task(task_advantages)
+        return TaskBatch(
+            observations=rollout.observations,
+            actions=rollout.actions,
+            log_probs=rollout.log_probs,
+            advantages=task_advantages,
+            returns=rollout.rows_to_tasks(returns),
+            rollout=rollout,
+        )
+
+
+def policy_gradient_surrogate(
+    log_probs: th.Tensor, batch: TaskBatch, algo: str, clip_range: float
+) -> tuple[th.Tensor, th.Tensor]:
+    """Per-task surrogate to maximise, ``[n_tasks]``, and the fraction of clipped ratios.
+
+    - ``"vpg"``: mean over the batch of log π · Â (its gradient is the policy gradient).
+    - ``"ppo"``: mean of min(r Â, clip(r, 1 ± ε) Â), r = π / π_sampling (Schulman et al. 2017, Eq. 7); at the
+      sampling parameters its gradient equals VPG's.
+    """
+    advantages = batch.advantages
+    if algo == "vpg":
+        return (log_probs * advantages).mean(dim=1), th.zeros(())
+    ratio = th.exp(log_probs - batch.log_probs)
+    clipped = th.clamp(ratio, 1.0 - clip_range, 1.0 + clip_range)
+    surrogate = th.min(ratio * advantages, clipped * advantages).mean(dim=1)
+    clip_fraction = ((ratio - 1.0).abs() > clip_range).float().mean()
+    return surrogate, clip_fraction

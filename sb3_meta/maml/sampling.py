@@ -1,0 +1,229 @@
+"""Sampling a batch per task from one vectorised env, each task with its own policy parameters.
+
+Sub-env ``j`` of the ``VecEnv`` runs task ``j // envs_per_task``. Every batch starts from a fresh reset on
+its tasks; sub-envs auto-reset inside the batch as SB3 ``VecEnv``s do.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_meta.common.functional import (
+    ActionDistribution,
+    Observation,
+    Parameters,
+    PolicyOutputs,
+    task_batched_outputs,
+)
+
+StepHook = Callable[[dict[str, Any]], bool]
+
+
+@dataclass
+class Rollout:
+    """What one batch of ``n_tasks × n_steps`` env steps gave.
+
+    ``observations`` / ``actions`` / ``log_probs`` are laid out ``[n_tasks, n_steps, ...]`` (a task's sub-envs
+    one after the other); the per-step arrays ``rewards`` / ``dones`` / ``time_steps`` / ``values`` are
+    ``[n_envs, steps_per_env]`` (one row per sub-env, task-major) for the backward recursions.
+    """
+
+    observations: Observation
+    actions: th.Tensor
+    log_probs: th.Tensor
+    rewards: th.Tensor
+    dones: th.Tensor
+    time_steps: th.Tensor
+    values: th.Tensor | None
+    last_values: th.Tensor | None
+    episode_returns: list[list[float]] = field(default_factory=list)
+    episode_stats: list[list[dict[str, Any]]] = field(default_factory=list)
+
+    @property
+    def n_tasks(self) -> int:
+        return self.log_probs.shape[0]
+
+    def rows_to_tasks(self, per_step: th.Tensor) -> th.Tensor:
+        """``[n_envs, steps_per_env]`` → ``[n_tasks, n_steps]``."""
+        return per_step.reshape(self.n_tasks, -1)
+
+    def reward_per_step(self) -> th.Tensor:
+        """``[n_tasks]``: the task's total (undiscounted) reward divided by its number of steps."""
+        return self.rows_to_tasks(self.rewards).mean(dim=1)
+
+    def mean_episode_returns(self) -> np.ndarray:
+        """``[n_tasks]``: mean return of the task's completed episodes (its running total if none completed)."""
+        return np.array([np.mean(returns) for returns in self.episode_returns], dtype=np.float64)
+
+
+def set_tasks(venv: VecEnv, tasks: Sequence[Any], envs_per_task: int) -> None:
+    """Give sub-envs ``i*envs_per_task ... (i+1)*envs_per_task - 1`` task ``i``; the next reset uses it."""
+    for i, task in enumerate(tasks):
+        venv.env_method("set_task", task, indices=list(range(i * envs_per_task, (i + 1) * envs_per_task)))
+
+
+def _to_tensor(obs: Any, device: th.device) -> Observation:
+    if isinstance(obs, dict):
+        return {key: th.as_tensor(value, device=device) for key, value in obs.items()}
+    return th.as_tensor(obs, device=device)
+
+
+def _group(obs: Observation, n_tasks: int) -> Observation:
+    """``[n_envs, ...]`` → ``[n_tasks, envs_per_task, ...]``."""
+    if isinstance(obs, dict):
+        return {key: value.reshape(n_tasks, -1, *value.shape[1:]) for key, value in obs.items()}
+    return obs.reshape(n_tasks, -1, *obs.shape[1:])
+
+
+def _stack_steps(steps: list[Any], n_tasks: int) -> Any:
+    """A list over time of ``[n_envs, ...]`` → ``[n_tasks, envs_per_task * n_time, ...]``, task-major."""
+    if isinstance(steps[0], dict):
+        return {key: _stack_steps([step[key] for step in steps], n_tasks) for key in steps[0]}
+    stacked = th.stack(steps, dim=1)  # [n_envs, time, ...]
+    return stacked.reshape(n_tasks, -1, *stacked.shape[2:])
+
+
+class TaskSampler:
+    """Collects :class:`Rollout` batches with per-task parameters.
+
+    :param outputs: the policy-output module (with values when a critic is needed)
+    :param distribution: the action distribution of the policy
+    :param envs_per_task: sub-envs per task
+    :param steps_per_env: env steps of each sub-env per batch
+    :param bootstrap_gamma: with a critic, the value of the observation at a time-limit truncation is added to
+        the reward as ``γ V(s_T)``, as SB3's PPO does; ``None``: no bootstrapping
+    """
+
+    def __init__(
+        self,
+        outputs: PolicyOutputs,
+        distribution: ActionDistribution,
+        envs_per_task: int,
+        steps_per_env: int,
+        bootstrap_gamma: float | None,
+    ) -> None:
+        self.outputs = outputs
+        self.distribution = distribution
+        self.envs_per_task = envs_per_task
+        self.steps_per_env = steps_per_env
+        self.bootstrap_gamma = bootstrap_gamma
+        self.device = next(outputs.parameters()).device
+
+    def _forward(self, obs: Observation, n_tasks: int, adapted: Parameters | None, shared: Parameters) -> Any:
+        if adapted is None:  # every task still at θ: one ordinary forward pass
+            return self.outputs(obs)
+        outputs = task_batched_outputs(self.outputs, adapted, shared, _group(obs, n_tasks))
+        return {key: value.reshape(-1, *value.shape[2:]) for key, value in outputs.items()}
+
+    @th.no_grad()
+    def collect(
+        self,
+        venv: VecEnv,
+        tasks: Sequence[Any],
+        adapted: Parameters | None,
+        shared: Parameters,
+        generator: th.Generator | None,
+        deterministic: bool = False,
+        on_step: StepHook | None = None,
+    ) -> Rollout | None:
+        """One batch on ``tasks`` (``venv`` must have ``len(tasks) * envs_per_task`` sub-envs).
+
+        :param adapted: per-task parameters ``[n_tasks, ...]``, or ``None`` for the current policy for all
+        :param on_step: called after every vectorised step with the loop's locals; returning ``False`` stops
+            sampling and makes this return ``None``
+        """
+        n_tasks, n_envs = len(tasks), venv.num_envs
+        if n_envs != n_tasks * self.envs_per_task:
+            raise ValueError(f"{n_tasks} tasks need {n_tasks * self.envs_per_task} sub-envs, the env has {n_envs}")
+        set_tasks(venv, tasks, self.envs_per_task)
+        obs = venv.reset()
+        action_space = self.distribution.action_space
+        buffers: dict[str, list[Any]] = {key: [] for key in ("obs", "actions", "log_probs", "rewards", "dones")}
+        buffers.update(time_steps=[], values=[])
+        episode_time = np.zeros(n_envs, dtype=np.int64)
+        running_return = np.zeros(n_envs, dtype=np.float64)
+        episode_returns: list[list[float]] = [[] for _ in range(n_tasks)]
+        episode_stats: list[list[dict[str, Any]]] = [[] for _ in range(n_tasks)]
+        obs_tensor = _to_tensor(obs, self.device)
+        for _ in range(self.steps_per_env):
+            outputs = self._forward(obs_tensor, n_tasks, adapted, shared)
+            actions = self.distribution.sample(outputs, generator, deterministic)
+            env_actions = actions.cpu().numpy()
+            if isinstance(action_space, spaces.Box):
+                env_actions = np.clip(env_actions, action_space.low, action_space.high)
+            # The names `new_obs`, `rewards`, `dones`, `infos` are what SB3 callbacks read from the locals.
+            new_obs, rewards, dones, infos = venv.step(env_actions)
+            reward_tensor = th.as_tensor(rewards, dtype=th.float32, device=self.device)
+            if self.bootstrap_gamma is not None:
+                reward_tensor = self._bootstrap(reward_tensor, infos, n_tasks, adapted, shared, self.bootstrap_gamma)
+            buffers["obs"].append(obs_tensor)
+            buffers["actions"].append(actions)
+            buffers["log_probs"].append(self.distribution.log_prob(outputs, actions))
+            buffers["rewards"].append(reward_tensor)
+            buffers["dones"].append(th.as_tensor(dones, device=self.device))
+            buffers["time_steps"].append(th.as_tensor(episode_time.copy(), device=self.device))
+            if "value" in outputs:
+                buffers["values"].append(outputs["value"])
+            running_return += rewards
+            episode_time += 1
+            for j in np.flatnonzero(dones):
+                episode_returns[j // self.envs_per_task].append(float(running_return[j]))
+                if "episode_stats" in infos[j]:
+                    episode_stats[j // self.envs_per_task].append(infos[j]["episode_stats"])
+                running_return[j], episode_time[j] = 0.0, 0
+            if on_step is not None and not on_step(locals()):
+                return None
+            obs_tensor = _to_tensor(new_obs, self.device)
+        for i in range(n_tasks):
+            if not episode_returns[i]:  # no episode of the task ended inside the batch: count the cut one
+                rows = slice(i * self.envs_per_task, (i + 1) * self.envs_per_task)
+                episode_returns[i].append(float(running_return[rows].mean()))
+        values = buffers["values"]
+        last_values = self._forward(obs_tensor, n_tasks, adapted, shared)["value"] if values else None
+        return Rollout(
+            observations=_stack_steps(buffers["obs"], n_tasks),
+            actions=_stack_steps(buffers["actions"], n_tasks),
+            log_probs=_stack_steps(buffers["log_probs"], n_tasks),
+            rewards=th.stack(buffers["rewards"], dim=1),
+            dones=th.stack(buffers["dones"], dim=1),
+            time_steps=th.stack(buffers["time_steps"], dim=1),
+            values=th.stack(values, dim=1) if values else None,
+            last_values=last_values,
+            episode_returns=episode_returns,
+            episode_stats=episode_stats,
+        )
+
+    def _bootstrap(
+        self,
+        rewards: th.Tensor,
+        infos: list[dict[str, Any]],
+        n_tasks: int,
+        adapted: Parameters | None,
+        shared: Parameters,
+        gamma: float,
+    ) -> th.Tensor:
+        truncated = [j for j, info in enumerate(infos) if info.get("TimeLimit.truncated", False)]
+        if not truncated or "terminal_observation" not in infos[truncated[0]]:
+            return rewards
+        # One forward over every sub-env's terminal observation slot, so each task keeps its own parameters.
+        first = infos[truncated[0]]["terminal_observation"]
+        if isinstance(first, dict):
+            batch: Any = {key: np.stack([first[key]] * len(infos)) for key in first}
+            for j in truncated:
+                for key in first:
+                    batch[key][j] = infos[j]["terminal_observation"][key]
+        else:
+            batch = np.stack([first] * len(infos))
+            for j in truncated:
+                batch[j] = infos[j]["terminal_observation"]
+        terminal_values = self._forward(_to_tensor(batch, self.device), n_tasks, adapted, shared)["value"]
+        rewards = rewards.clone()
+        rewards[truncated] += gamma * terminal_values[truncated]
+        return rewards
