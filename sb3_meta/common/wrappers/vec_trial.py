@@ -8,7 +8,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
-from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from sb3_meta.common.env_util import check_vec_env_task_protocol, make_task_vec_env
 from sb3_meta.common.wrappers.trial import TASK_OPTION, TrialWrapper, check_episodes_per_trial
@@ -52,6 +53,13 @@ class VecTrialWrapper(VecEnvWrapper):
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         self._seeded = True
         return self.venv.seed(seed)
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        # A Monitor inside records inner episodes, whose "episode" entries this wrapper drops: trials are
+        # not monitored until a VecMonitor is put around it.
+        if wrapper_class is Monitor:
+            return [False] * len(self._get_indices(indices))
+        return self.venv.env_is_wrapped(wrapper_class, indices)
 
     def set_options(self, options: list[dict] | dict | None = None) -> None:
         if options is None:
