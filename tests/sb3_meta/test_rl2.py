@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import torch as th
 from sb3_contrib import RecurrentPPO
-from sb3_contrib.common.recurrent.type_aliases import RNNStates
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -48,7 +47,9 @@ def test_trial_semantics_in_the_learner() -> None:
     # 3 inner episodes of 3 steps (the second one truncated): trials of 9 steps, two per sub-env and rollout.
     model = RL2(
         "MlpLstmPolicy",
-        scripted(episode_length=3, reward_table=[[1, 0, 2], [0, 3, 1], [1, 1, 1]], truncated_episodes=(1,), n_actions=2),
+        scripted(
+            episode_length=3, reward_table=[[1, 0, 2], [0, 3, 1], [1, 1, 1]], truncated_episodes=(1,), n_actions=2
+        ),
         episodes_per_trial=3,
         explore_episodes=1,
         n_envs=2,
@@ -242,8 +243,18 @@ def test_save_load_predictions_and_continued_training(tmp_path: Any) -> None:
 @pytest.mark.parametrize("algo", [RL2, ERL2])
 def test_determinism_under_a_seed(algo: type[RL2]) -> None:
     def train(seed: int) -> list[th.Tensor]:
-        model = algo("MlpLstmPolicy", HiddenArmBanditEnv, episodes_per_trial=4, explore_episodes=1, n_envs=2, n_steps=16,
-                     batch_size=16, n_epochs=2, policy_kwargs=TINY, seed=seed)  # fmt: skip
+        model = algo(
+            "MlpLstmPolicy",
+            HiddenArmBanditEnv,
+            episodes_per_trial=4,
+            explore_episodes=1,
+            n_envs=2,
+            n_steps=16,
+            batch_size=16,
+            n_epochs=2,
+            policy_kwargs=TINY,
+            seed=seed,
+        )
         model.learn(64)
         return [p.detach().clone() for p in model.policy.parameters()]
 
@@ -254,8 +265,9 @@ def test_determinism_under_a_seed(algo: type[RL2]) -> None:
 
 def test_krazy_world_integration(tmp_path: Any) -> None:
     pytest.importorskip("krazy_gym")
-    model = ERL2("MlpLstmPolicy", "KrazyWorld-v0", n_envs=3, n_steps=32, batch_size=48, n_epochs=1, policy_kwargs=TINY,
-                 seed=0)  # fmt: skip
+    model = ERL2(
+        "MlpLstmPolicy", "KrazyWorld-v0", n_envs=3, n_steps=32, batch_size=48, n_epochs=1, policy_kwargs=TINY, seed=0
+    )
     chain, venv = [], model.env
     while hasattr(venv, "venv"):
         chain.append(type(venv).__name__)
@@ -277,14 +289,33 @@ def test_krazy_world_integration(tmp_path: Any) -> None:
 def test_image_and_dict_trial_observations() -> None:
     from tests.sb3_meta.test_trial_wrapper import DictScriptedEnv, ImageScriptedEnv
 
-    cnn = RL2("CnnLstmPolicy", ImageScriptedEnv, episodes_per_trial=2, explore_episodes=1, n_envs=2, n_steps=4,
-              batch_size=8, n_epochs=1, policy_kwargs=dict(lstm_hidden_size=8, net_arch=[8],
-              features_extractor_kwargs=dict(cnn_output_dim=8)), seed=0)  # fmt: skip
+    cnn = RL2(
+        "CnnLstmPolicy",
+        ImageScriptedEnv,
+        episodes_per_trial=2,
+        explore_episodes=1,
+        n_envs=2,
+        n_steps=4,
+        batch_size=8,
+        n_epochs=1,
+        policy_kwargs=dict(lstm_hidden_size=8, net_arch=[8], features_extractor_kwargs=dict(cnn_output_dim=8)),
+        seed=0,
+    )
     cnn.learn(8)
     assert set(cnn.observation_space.spaces) == {"observation", "prev_action", "prev_reward", "episode_boundary"}
     assert cnn.observation_space["observation"].shape == (3, 36, 36), "SB3 transposed the image inside the dict"
-    multi = RL2("MultiInputLstmPolicy", DictScriptedEnv, episodes_per_trial=2, explore_episodes=1, n_envs=2, n_steps=4,
-                batch_size=8, n_epochs=1, policy_kwargs=TINY, seed=0)  # fmt: skip
+    multi = RL2(
+        "MultiInputLstmPolicy",
+        DictScriptedEnv,
+        episodes_per_trial=2,
+        explore_episodes=1,
+        n_envs=2,
+        n_steps=4,
+        batch_size=8,
+        n_epochs=1,
+        policy_kwargs=TINY,
+        seed=0,
+    )
     multi.learn(8)
     with pytest.raises(ValueError, match="MultiInputLstmPolicy"):
         RL2("MlpLstmPolicy", DictScriptedEnv, episodes_per_trial=2, explore_episodes=1, n_envs=1)
