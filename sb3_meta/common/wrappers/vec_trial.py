@@ -58,7 +58,7 @@ class VecTrialWrapper(VecEnvWrapper):
         # A Monitor inside records inner episodes, whose "episode" entries this wrapper drops: trials are
         # not monitored until a VecMonitor is put around it.
         if wrapper_class is Monitor:
-            return [False] * len(self._get_indices(indices))
+            return [False for _ in self._get_indices(indices)]
         return self.venv.env_is_wrapped(wrapper_class, indices)
 
     def set_options(self, options: list[dict] | dict | None = None) -> None:
