@@ -59,9 +59,12 @@ class TaskVecEnv(VecEnv):
     def _observe(self, indices: np.ndarray | None = None) -> np.ndarray:
         raise NotImplementedError
 
-    def _final_infos(self, indices: np.ndarray, terminated: np.ndarray) -> list[dict[str, Any]] | None:
-        """Extra ``info`` entries of the sub-envs ``indices`` whose episodes just ended."""
-        return None
+    #: The ``info`` entry that :meth:`_final_values` fills at the end of an episode.
+    final_info_key = "episode_stats"
+
+    def _final_values(self, indices: np.ndarray, terminated: np.ndarray) -> list[Any]:
+        """The :attr:`final_info_key` entry of each sub-env of ``indices``, whose episodes just ended."""
+        raise NotImplementedError
 
     def _reset_info(self, index: int) -> dict[str, Any]:
         return {}
@@ -117,16 +120,21 @@ class TaskVecEnv(VecEnv):
                 truncated[finished].tolist(),
                 self._episode_return[finished].tolist(),
                 self._steps[finished].tolist(),
-                self._final_infos(finished, terminated[finished]) or [{}] * len(finished),
+                self._final_values(finished, terminated[finished]),
                 strict=True,
             )
-            for index, terminal, was_truncated, episode_return, length, extra in records:
-                infos[index].update(
-                    terminal_observation=terminal,
-                    episode={"r": episode_return, "l": length, "t": elapsed},
-                    **extra,
-                )
-                infos[index]["TimeLimit.truncated"] = was_truncated
+            key = self.final_info_key
+            for index, terminal, was_truncated, episode_return, length, value in records:
+                final = {
+                    "terminal_observation": terminal,
+                    "TimeLimit.truncated": was_truncated,
+                    "episode": {"r": episode_return, "l": length, "t": elapsed},
+                    key: value,
+                }
+                if self.step_info:
+                    infos[index].update(final)
+                else:
+                    infos[index] = final
             self._begin(finished)
             obs[finished] = self._observe(finished)
         return obs, rewards.astype(np.float32), dones, infos
@@ -268,12 +276,12 @@ class KrazyWorldVecEnv(TaskVecEnv):
             "has_key": bool(self._has_key[index]),
         }
 
-    def _final_infos(self, indices: np.ndarray, terminated: np.ndarray) -> list[dict[str, Any]] | None:
-        goals = self._goals[indices].tolist()
+    def _final_values(self, indices: np.ndarray, terminated: np.ndarray) -> list[Any]:
+        goals = self._goals[indices].astype(float).tolist()
         deaths = self._died[indices].astype(float).tolist()
         visited = visited_fraction(self._visited[indices], self._present[indices]).tolist()
         return [
-            {"episode_stats": {"goals": float(g), "death_tile_deaths": d, "tile_types_visited": v}}
+            {"goals": g, "death_tile_deaths": d, "tile_types_visited": v}
             for g, d, v in zip(goals, deaths, visited, strict=True)
         ]
 
@@ -349,8 +357,10 @@ class KrazyMazeVecEnv(TaskVecEnv):
     def _reset_info(self, index: int) -> dict[str, Any]:
         return {"agent_pos": divmod(int(self._pos[index]), self.size)}
 
-    def _final_infos(self, indices: np.ndarray, terminated: np.ndarray) -> list[dict[str, Any]] | None:
-        return [{"is_success": done} for done in terminated.tolist()]
+    final_info_key = "is_success"
+
+    def _final_values(self, indices: np.ndarray, terminated: np.ndarray) -> list[Any]:
+        return terminated.tolist()
 
     def _render(self, index: int) -> np.ndarray:
         env = self.envs[index]

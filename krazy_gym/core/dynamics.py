@@ -70,13 +70,9 @@ def compile_task(task: KrazyTask) -> Layout:
     board = np.full(geo.width * geo.width, WALL, dtype=np.int8)
     board[geo.cell_to_padded] = task.board.reshape(-1)
     partner = np.full(geo.width * geo.width, -1, dtype=np.int64)
-    for first, second in task.teleporter_pairs:
-        a, b = (geo.cell_to_padded[row * task.size + col] for row, col in (first, second))
-        partner[a], partner[b] = b, a
-    present = 0
-    for code in np.unique(task.board):
-        if code != WALL:
-            present |= 1 << int(code)
+    teleporters = geo.cell_to_padded[np.flatnonzero(task.board == TELEPORTER)]
+    partner[teleporters[0::2]], partner[teleporters[1::2]] = teleporters[1::2], teleporters[0::2]
+    present = int(np.bitwise_or.reduce(TILE_BIT[task.board.reshape(-1)])) & ~(1 << WALL)
     return Layout(
         geometry=geo,
         board=board,
@@ -158,21 +154,32 @@ def step_many(
     :param board: int8 ``[n, width**2]``; :param partner: ``[n, width**2]``; :param offsets: ``[n, 4]``
     :param entered: if given, a list of ``n`` lists that receive the tiles entered during the step, in order
     """
-    n = len(pos)
-    rows = np.arange(n)
-    offset = offsets[rows, actions]
+    # Flat indices into the whole batch (env row * cells + cell): one `take` per lookup, no 2-D fancy indexing.
+    n, cells = board.shape
+    flat_board, base = board.reshape(-1), np.arange(n) * cells
+    offset = offsets.reshape(-1).take(np.arange(n) * 4 + actions)
     energy -= 1
-    final = np.full(n, NO_TILE, dtype=np.int8)
-    visited = np.zeros(n, dtype=np.int64)
-    active = rows
+    here = base + pos
+    # The first move, for every env at once.
+    target = here + offset
+    tile = flat_board.take(target)
+    moved = (tile != WALL) & ((tile != LOCK) | has_key)
+    here = np.where(moved, target, here)
+    final = np.where(moved, tile, NO_TILE).astype(np.int8)
+    visited = np.where(moved, TILE_BIT.take(tile), 0)
+    if entered is not None:
+        for index in np.flatnonzero(moved).tolist():
+            entered[index].append(int(tile[index]))
+    # Ice slides: the same move again, for the envs standing on ice, until none is.
+    active = np.flatnonzero(moved & (tile == ICE))
     while len(active):
-        target = pos[active] + offset[active]
-        tile = board[active, target]
-        open_ = (tile != WALL) & ((tile != LOCK) | has_key[active])
-        active, target, tile = active[open_], target[open_], tile[open_]
-        pos[active] = target
+        target = here.take(active) + offset.take(active)
+        tile = flat_board.take(target)
+        go = (tile != WALL) & ((tile != LOCK) | has_key.take(active))
+        active, target, tile = active[go], target[go], tile[go]
+        here[active] = target
         final[active] = tile
-        visited[active] |= TILE_BIT[tile]
+        visited[active] |= TILE_BIT.take(tile)
         if entered is not None:
             for index, code in zip(active.tolist(), tile.tolist(), strict=True):
                 entered[index].append(code)
@@ -184,9 +191,10 @@ def step_many(
     got_energy = final == ENERGY
     energy[got_energy] += energy_replenish
     consumed = np.flatnonzero((final == GOAL) | got_key | got_energy)
-    board[consumed, pos[consumed]] = NORMAL
+    flat_board[here.take(consumed)] = NORMAL
+    pos[:] = here - base
     teleported = np.flatnonzero(final == TELEPORTER)
-    pos[teleported] = partner[teleported, pos[teleported]]
+    pos[teleported] = partner.reshape(-1).take(here.take(teleported))
     return BatchStep(reward, final == DEATH, final, visited, consumed)
 
 

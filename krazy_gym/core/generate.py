@@ -169,18 +169,17 @@ class _Plan:
     protected: np.ndarray
 
 
-def _l_route(a: int, b: int, size: int, forbidden: np.ndarray) -> list[int]:
-    """An L-shaped path of unit moves from ``a`` to ``b`` avoiding ``forbidden`` (one of the two L's does when
-    both ends lie outside a corner square, which is what ``forbidden`` is here)."""
+def _l_route(a: int, b: int, size: int, forbidden: list[bool]) -> list[int]:
+    """An L-shaped path of unit moves from ``a`` to ``b`` avoiding ``forbidden`` cells: when both ends lie outside
+    a corner square (what ``forbidden`` is here), one of the two L's always does."""
     (ra, ca), (rb, cb) = divmod(a, size), divmod(b, size)
-    cols = range(ca, cb + (1 if cb >= ca else -1), 1 if cb >= ca else -1)
-    rows = range(ra, rb + (1 if rb >= ra else -1), 1 if rb >= ra else -1)
-    routes = (
+    col_step, row_step = (1 if cb >= ca else -1), (1 if rb >= ra else -1)
+    cols, rows = range(ca, cb + col_step, col_step), range(ra, rb + row_step, row_step)
+    for route in (
         [ra * size + c for c in cols] + [r * size + cb for r in rows],  # along a's row, then b's column
         [r * size + ca for r in rows] + [rb * size + c for c in cols],  # along a's column, then b's row
-    )
-    for route in routes:
-        if not forbidden[route].any():
+    ):
+        if not any(forbidden[cell] for cell in route):
             return route
     raise RuntimeError(f"no L-route from cell {a} to {b}")  # cannot happen outside a corner square
 
@@ -194,6 +193,7 @@ def _plan_unit_moves(
     cells = size * size
     corner = region | (board == WALL) | (board == LOCK)  # the walled corner square
     outside = np.flatnonzero(~corner)
+    corner_cells, outside_region = corner.tolist(), (~region).tolist()
     start = int(outside[rng.integers(len(outside))])
     protected = np.zeros(cells, dtype=bool)
     protected[start] = True
@@ -203,7 +203,7 @@ def _plan_unit_moves(
     if config.lock:
         key = int(outside[(outside != start)][rng.integers(len(outside) - 1)])
         candidates[key] = False
-        protected[_l_route(start, key, size, corner)] = True
+        protected[_l_route(start, key, size, corner_cells)] = True
     goals: list[int] = []
     if config.lock and config.n_goals and (candidates & region).any():
         goals = _pick(rng, candidates & region, 1).tolist()
@@ -213,13 +213,13 @@ def _plan_unit_moves(
         near = [lock + step for step in (-size, size, -1, 1) if 0 <= lock + step < cells]
         door_in = next(c for c in near if region[c] and abs(c % size - lock % size) <= 1)
         door_out = next(c for c in near if not corner[c] and abs(c % size - lock % size) <= 1)
-        protected[_l_route(key, door_out, size, corner)] = True
+        protected[_l_route(key, door_out, size, corner_cells)] = True
     for goal in goals:
         if region[goal]:
-            protected[_l_route(door_in, goal, size, ~region)] = True
+            protected[_l_route(door_in, goal, size, outside_region)] = True
             protected[door_in] = True
         else:
-            protected[_l_route(start, goal, size, corner)] = True
+            protected[_l_route(start, goal, size, corner_cells)] = True
     return _Plan(start, key, goals, protected)
 
 
@@ -291,7 +291,7 @@ def generate_task(config: BoardConfig, rng: np.random.Generator) -> KrazyTask:
     size = config.size
     cells = size * size
     moves = draw_moves(config.dynamics, rng)
-    palette = tuple(int(p) for p in rng.permutation(N_TILES)) if config.palette else tuple(range(N_TILES))
+    palette = tuple(rng.permutation(N_TILES).tolist()) if config.palette else tuple(range(N_TILES))
     board = np.zeros(cells, dtype=np.int8)
     region = np.zeros(cells, dtype=bool)
     lock = -1

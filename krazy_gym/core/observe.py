@@ -7,6 +7,7 @@ so that a palette permutation changes what the agent sees and nothing else.
 from __future__ import annotations
 
 import math
+from functools import cache
 
 import numpy as np
 
@@ -28,6 +29,14 @@ def global_obs_dim(size: int) -> int:
 
 def image_tile_pixels(size: int) -> int:
     return math.ceil(MIN_IMAGE_SIZE / size)
+
+
+@cache
+def _one_hot_offsets(n: int, dim: int, width: int) -> np.ndarray:
+    """Flat offsets of each row's ``width`` one-hot groups of :data:`N_TILES` in an ``[n, dim]`` array."""
+    offsets = (np.arange(n) * dim)[:, None] + np.arange(width) * N_TILES
+    offsets.flags.writeable = False
+    return offsets
 
 
 def _position_key_energy(
@@ -52,8 +61,8 @@ def encode_local(
     n = len(pos)
     dim = local_obs_dim(geo.size)
     out = np.zeros((n, dim), dtype=np.float32)
-    window = codes[np.arange(n)[:, None], pos[:, None] + geo.window]
-    out.reshape(-1)[(np.arange(n) * dim)[:, None] + WINDOW_BASE + window] = 1.0
+    window = codes.reshape(-1).take((np.arange(n) * codes.shape[1] + pos)[:, None] + geo.window)
+    out.reshape(-1)[_one_hot_offsets(n, dim, WINDOW_CELLS) + window] = 1.0
     return _position_key_energy(out, WINDOW_CELLS * N_TILES, pos, has_key, energy, budget, geo)
 
 
@@ -75,7 +84,7 @@ def encode_global(
     cells = geo.size * geo.size
     out = np.zeros((n, global_obs_dim(geo.size)), dtype=np.float32)
     board = codes[:, geo.cell_to_padded]
-    out[np.arange(n)[:, None], np.arange(cells) * N_TILES + board] = 1.0
+    out.reshape(-1)[_one_hot_offsets(n, out.shape[1], cells) + board] = 1.0
     return _position_key_energy(out, cells * N_TILES, pos, has_key, energy, budget, geo)
 
 

@@ -65,16 +65,17 @@ class KrazyTask:
         board = np.array(self.board, dtype=np.int8, copy=True)
         if board.ndim != 2 or board.shape[0] != board.shape[1] or board.shape[0] < 1:
             raise ValueError(f"board must be a square 2-D array of tile codes, got shape {board.shape}")
-        if board.min() < 0 or board.max() >= N_TILES:
+        counts = np.bincount(board.reshape(-1).astype(np.intp), minlength=N_TILES) if board.min() >= 0 else []
+        if len(counts) != N_TILES:
             raise ValueError(f"board holds codes outside 0..{N_TILES - 1}")
         board.flags.writeable = False
         start = (int(self.start[0]), int(self.start[1]))
         size = board.shape[0]
         if not (0 <= start[0] < size and 0 <= start[1] < size):
             raise ValueError(f"start {start} lies outside the {size}x{size} board")
-        if board[start] != Tile.NORMAL:
+        if int(board[start]) != Tile.NORMAL:
             raise ValueError(f"the start {start} must be a normal tile, not {Tile(int(board[start])).name}")
-        if int(np.count_nonzero(board == Tile.TELEPORTER)) % 2:
+        if counts[Tile.TELEPORTER] % 2:
             raise ValueError("the board has an odd number of teleporters; they pair in reading order")
         object.__setattr__(self, "board", board)
         object.__setattr__(self, "start", start)
@@ -109,7 +110,7 @@ class KrazyTask:
     @cached_property
     def teleporter_pairs(self) -> tuple[tuple[tuple[int, int], tuple[int, int]], ...]:
         """The teleporter cells, paired in reading order."""
-        cells = [(int(r), int(c)) for r, c in np.argwhere(self.board == Tile.TELEPORTER)]
+        cells = [divmod(cell, self.size) for cell in np.flatnonzero(self.board == Tile.TELEPORTER).tolist()]
         return tuple((cells[i], cells[i + 1]) for i in range(0, len(cells), 2))
 
     @classmethod
