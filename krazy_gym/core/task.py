@@ -65,9 +65,9 @@ class KrazyTask:
         board = np.array(self.board, dtype=np.int8, copy=True)
         if board.ndim != 2 or board.shape[0] != board.shape[1] or board.shape[0] < 1:
             raise ValueError(f"board must be a square 2-D array of tile codes, got shape {board.shape}")
-        counts = np.bincount(board.reshape(-1).astype(np.intp), minlength=N_TILES) if board.min() >= 0 else []
-        if len(counts) != N_TILES:
+        if board.min() < 0 or board.max() >= N_TILES:
             raise ValueError(f"board holds codes outside 0..{N_TILES - 1}")
+        teleporters = int(np.count_nonzero(board == Tile.TELEPORTER))
         board.flags.writeable = False
         start = (int(self.start[0]), int(self.start[1]))
         size = board.shape[0]
@@ -75,7 +75,7 @@ class KrazyTask:
             raise ValueError(f"start {start} lies outside the {size}x{size} board")
         if int(board[start]) != Tile.NORMAL:
             raise ValueError(f"the start {start} must be a normal tile, not {Tile(int(board[start])).name}")
-        if counts[Tile.TELEPORTER] % 2:
+        if teleporters % 2:
             raise ValueError("the board has an odd number of teleporters; they pair in reading order")
         object.__setattr__(self, "board", board)
         object.__setattr__(self, "start", start)
