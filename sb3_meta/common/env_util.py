@@ -46,7 +46,9 @@ def krazy_gym_id(env_id: str) -> str | None:
     return name if name in krazy_gym.registered_ids() else None
 
 
-def make_env_factory(env: str | Callable[[], gym.Env], env_kwargs: dict[str, Any] | None = None) -> Callable[[], gym.Env]:
+def make_env_factory(
+    env: str | Callable[[], gym.Env], env_kwargs: dict[str, Any] | None = None
+) -> Callable[[], gym.Env]:
     """A callable making one env from a registered id (``module:Id`` too) or from a callable."""
     if isinstance(env, str):
         env_id, kwargs = env, dict(env_kwargs or {})
