@@ -159,6 +159,19 @@ def _pick(rng: np.random.Generator, mask: np.ndarray, k: int) -> np.ndarray:
     return cells[rng.permutation(len(cells))[:k]]
 
 
+class _Picker:
+    """Uniform picks without replacement from one random order of the cells, drawn once per task."""
+
+    def __init__(self, rng: np.random.Generator, cells: int) -> None:
+        self.order = rng.permutation(cells)
+
+    def take(self, mask: np.ndarray, k: int) -> np.ndarray:
+        chosen = self.order[mask[self.order]][:k]
+        if len(chosen) < k:
+            raise RuntimeError(f"Krazy World generation found {len(chosen)} free cells for {k} tiles; please report it")
+        return chosen
+
+
 @dataclass
 class _Plan:
     """Where the start, key and goals go, and the cells kept free so that all of them stay reachable."""
@@ -184,31 +197,30 @@ def _l_route(a: int, b: int, size: int, forbidden: list[bool]) -> list[int]:
     raise RuntimeError(f"no L-route from cell {a} to {b}")  # cannot happen outside a corner square
 
 
-def _plan_unit_moves(
-    config: BoardConfig, rng: np.random.Generator, board: np.ndarray, region: np.ndarray, lock: int
-) -> _Plan:
+def _plan_unit_moves(config: BoardConfig, picker: _Picker, board: np.ndarray, region: np.ndarray, lock: int) -> _Plan:
     """Plan for dynamics whose buttons are the four unit moves in some order: the cells outside the walled
     corner are all connected, and the region opens through the lock, so short L-routes are valid paths."""
     size = config.size
     cells = size * size
     corner = region | (board == WALL) | (board == LOCK)  # the walled corner square
-    outside = np.flatnonzero(~corner)
     corner_cells, outside_region = corner.tolist(), (~region).tolist()
-    start = int(outside[rng.integers(len(outside))])
+    start = int(picker.take(~corner, 1)[0])
     protected = np.zeros(cells, dtype=bool)
     protected[start] = True
     key = -1
     candidates = (board == NORMAL) & _far_from(size, start, config.min_goal_distance)
     candidates[start] = False
     if config.lock:
-        key = int(outside[(outside != start)][rng.integers(len(outside) - 1)])
+        outside = ~corner
+        outside[start] = False
+        key = int(picker.take(outside, 1)[0])
         candidates[key] = False
         protected[_l_route(start, key, size, corner_cells)] = True
     goals: list[int] = []
     if config.lock and config.n_goals and (candidates & region).any():
-        goals = _pick(rng, candidates & region, 1).tolist()
+        goals = picker.take(candidates & region, 1).tolist()
         candidates[goals] = False
-    goals += _pick(rng, candidates, config.n_goals - len(goals)).tolist()
+    goals += picker.take(candidates, config.n_goals - len(goals)).tolist()
     if config.lock:
         near = [lock + step for step in (-size, size, -1, 1) if 0 <= lock + step < cells]
         door_in = next(c for c in near if region[c] and abs(c % size - lock % size) <= 1)
@@ -300,8 +312,9 @@ def generate_task(config: BoardConfig, rng: np.random.Generator) -> KrazyTask:
         lock = wall[int(rng.integers(len(wall) - 1))]  # never the elbow, which touches no region cell
         board[list(wall)] = WALL
         board[lock] = LOCK
+    picker = _Picker(rng, cells)
     if set(moves) == set(IDENTITY_MOVES):
-        plan = _plan_unit_moves(config, rng, board, region, lock)
+        plan = _plan_unit_moves(config, picker, board, region, lock)
     else:
         plan = _plan_search(config, rng, board, region, lock, moves)
     if plan.key >= 0:
@@ -309,19 +322,19 @@ def generate_task(config: BoardConfig, rng: np.random.Generator) -> KrazyTask:
     board[plan.goals] = GOAL
 
     open_cells = (board == NORMAL) & ~plan.protected
-    teleporters = _pick(rng, open_cells & ~region, 2 * config.n_teleporter_pairs)
-    board[teleporters] = TELEPORTER
+    teleporters = picker.take(open_cells & ~region, 2 * config.n_teleporter_pairs)
+    board[np.sort(teleporters)] = TELEPORTER
     open_cells[teleporters] = False
     if lock >= 0:
         open_cells &= ~manhattan_ball(size, lock, 2)  # no death or ice near the lock
     for tile, fraction in ((DEATH, config.death_fraction), (ICE, config.ice_fraction)):
-        placed = _pick(rng, open_cells, config.count(fraction))
+        placed = picker.take(open_cells, config.count(fraction))
         board[placed] = tile
         open_cells[placed] = False
     energy_cells = board == NORMAL
     energy_cells[plan.start] = False
-    board[_pick(rng, energy_cells, config.count(config.energy_fraction))] = ENERGY
-    return KrazyTask(board=board.reshape(size, size), start=divmod(plan.start, size), palette=palette, moves=moves)
+    board[picker.take(energy_cells, config.count(config.energy_fraction))] = ENERGY
+    return KrazyTask.trusted(board.reshape(size, size), divmod(plan.start, size), palette, moves)
 
 
 __all__ = ["DYNAMICS", "BoardConfig", "generate_task"]

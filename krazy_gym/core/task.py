@@ -81,8 +81,24 @@ class KrazyTask:
         object.__setattr__(self, "start", start)
         object.__setattr__(self, "palette", check_palette(self.palette))
         object.__setattr__(self, "moves", check_moves(self.moves))
-        key = board.tobytes() + bytes([size]) + bytes(np.array(start + self.palette, np.int8).tobytes())
-        object.__setattr__(self, "_key", key + np.array(self.moves, np.int8).tobytes())
+        object.__setattr__(self, "_key", self._make_key())
+
+    @classmethod
+    def trusted(
+        cls, board: np.ndarray, start: tuple[int, int], palette: tuple[int, ...], moves: tuple[Move, ...]
+    ) -> KrazyTask:
+        """A task from parts already known to be valid (the generator's), skipping the checks."""
+        task = object.__new__(cls)
+        board = board.astype(np.int8, copy=False)
+        board.flags.writeable = False
+        for name, value in (("board", board), ("start", start), ("palette", palette), ("moves", moves)):
+            object.__setattr__(task, name, value)
+        object.__setattr__(task, "_key", task._make_key())
+        return task
+
+    def _make_key(self) -> bytes:
+        numbers = np.array((self.size, *self.start, *self.palette, *sum(self.moves, ())), np.int16)
+        return self.board.tobytes() + numbers.tobytes()
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, KrazyTask) and self._key == other._key
