@@ -56,32 +56,37 @@ def normalize_per_task(advantages: th.Tensor) -> th.Tensor:
 class LinearFeatureBaseline:
     """The linear-feature value baseline of Duan et al. (2016), as in MAML and ProMP, fitted per task.
 
-    Features of a step: the flat observation clipped to ±10, its square, the time step within the episode
-    ``t/100`` and its square and cube, and a constant. Observations with more than ``max_obs_features``
-    entries (images) contribute nothing: only the time features are used. Weights come from ridge regression,
-    one solve per task, batched over tasks.
+    Features of a step: the flat observation clipped to ±10, its square (only for observations of at most
+    ``max_squared_features`` entries: for the one-hot observations of grid worlds the square is the
+    observation again), the time step within the episode ``t/100`` and its square and cube, and a constant.
+    Observations with more than ``max_obs_features`` entries (images) contribute nothing: only the time
+    features are used. Weights come from ridge regression, one solve per task, batched over tasks.
 
     :param reg_coeff: ridge coefficient (relative to the mean diagonal of the normal matrix)
     :param max_obs_features: above this observation size only the time features are used
+    :param max_squared_features: above this observation size the squared observation is left out
     """
 
-    def __init__(self, reg_coeff: float = 1e-5, max_obs_features: int = 512) -> None:
+    def __init__(self, reg_coeff: float = 1e-5, max_obs_features: int = 512, max_squared_features: int = 64) -> None:
         self.reg_coeff = reg_coeff
         self.max_obs_features = max_obs_features
+        self.max_squared_features = max_squared_features
 
     def features(self, flat_observations: th.Tensor, time_steps: th.Tensor) -> th.Tensor:
-        """``[..., obs_dim]`` observations and ``[...]`` time steps → ``[..., n_features]`` (float64)."""
-        t = time_steps.double().unsqueeze(-1) / 100.0
+        """``[..., obs_dim]`` observations and ``[...]`` time steps → ``[..., n_features]`` (float32)."""
+        t = time_steps.float().unsqueeze(-1) / 100.0
         parts = [t, t**2, t**3, th.ones_like(t)]
-        if flat_observations.shape[-1] <= self.max_obs_features:
-            obs = flat_observations.double().clamp(-10.0, 10.0)
-            parts = [obs, obs**2, *parts]
+        obs_dim = flat_observations.shape[-1]
+        if obs_dim <= self.max_obs_features:
+            obs = flat_observations.float().clamp(-10.0, 10.0)
+            parts = [obs, obs**2, *parts] if obs_dim <= self.max_squared_features else [obs, *parts]
         return th.cat(parts, dim=-1)
 
     def fit(self, features: th.Tensor, returns: th.Tensor) -> th.Tensor:
-        """Ridge weights ``[n_tasks, n_features]`` from ``[n_tasks, batch, n_features]`` and ``[n_tasks, batch]``."""
-        gram = features.transpose(1, 2) @ features
-        target = features.transpose(1, 2) @ returns.double().unsqueeze(-1)
+        """Ridge weights ``[n_tasks, n_features]`` (float64) from ``[n_tasks, batch, n_features]`` features and
+        ``[n_tasks, batch]`` returns; the normal equations are formed in float32 and solved in float64."""
+        gram = (features.transpose(1, 2) @ features).double()
+        target = (features.transpose(1, 2) @ returns.float().unsqueeze(-1)).double()
         eye = th.eye(gram.shape[-1], dtype=gram.dtype, device=gram.device)
         scale = gram.diagonal(dim1=1, dim2=2).mean(dim=1).clamp(min=1.0).reshape(-1, 1, 1)
         reg = self.reg_coeff
@@ -95,4 +100,4 @@ class LinearFeatureBaseline:
     @staticmethod
     def predict(features: th.Tensor, weights: th.Tensor) -> th.Tensor:
         """Values ``[n_tasks, batch]`` (float32)."""
-        return (features @ weights.unsqueeze(-1)).squeeze(-1).float()
+        return (features.double() @ weights.unsqueeze(-1)).squeeze(-1).float()

@@ -39,33 +39,37 @@ class PolicyOutputs(nn.Module):
     ``functional_call`` only runs ``forward``; this module exposes what the meta-gradient needs from an
     :class:`~stable_baselines3.common.policies.ActorCriticPolicy` without sampling. Outputs: ``"action"``
     (logits, or the Gaussian mean), ``"log_std"`` (Gaussian only, broadcast to the mean) and, when
-    ``with_values``, ``"value"``.
+    ``with_values``, ``"value"``. It registers the policy's own submodules once each, under the names of
+    ``policy.named_parameters()`` (the policy registers its shared features extractor under three names, which
+    ``functional_call`` cannot restore safely under ``vmap``).
     """
 
     def __init__(self, policy: ActorCriticPolicy, with_values: bool) -> None:
         super().__init__()
-        self.policy = policy
+        self.observation_space = policy.observation_space
+        self.normalize_images = policy.normalize_images
         self.with_values = with_values
+        self.share_features_extractor = policy.share_features_extractor
+        self.features_extractor = policy.features_extractor  # the actor's (pi_features_extractor)
+        if not policy.share_features_extractor:
+            self.vf_features_extractor = policy.vf_features_extractor
+        self.mlp_extractor = policy.mlp_extractor
+        self.action_net = policy.action_net
+        self.value_net = policy.value_net
+        self.gaussian = isinstance(policy.action_space, spaces.Box)
+        if self.gaussian:
+            self.log_std = policy.log_std
 
     def forward(self, observation: Observation) -> dict[str, th.Tensor]:
-        policy = self.policy
-        features = preprocess_obs(observation, policy.observation_space, normalize_images=policy.normalize_images)
-        extractor = policy.mlp_extractor
-        if policy.share_features_extractor:
-            pi_features = vf_features = policy.features_extractor(features)
-        else:
-            pi_features = policy.pi_features_extractor(features)
-            vf_features = policy.vf_features_extractor(features) if self.with_values else pi_features
-        out = {"action": policy.action_net(extractor.forward_actor(pi_features))}
-        if isinstance(policy.action_space, spaces.Box):
-            out["log_std"] = policy.log_std.expand_as(out["action"])
+        features = preprocess_obs(observation, self.observation_space, normalize_images=self.normalize_images)
+        pi_features = self.features_extractor(features)
+        out = {"action": self.action_net(self.mlp_extractor.forward_actor(pi_features))}
+        if self.gaussian:
+            out["log_std"] = self.log_std.expand_as(out["action"])
         if self.with_values:
-            out["value"] = policy.value_net(extractor.forward_critic(vf_features)).squeeze(-1)
+            vf_features = pi_features if self.share_features_extractor else self.vf_features_extractor(features)
+            out["value"] = self.value_net(self.mlp_extractor.forward_critic(vf_features)).squeeze(-1)
         return out
-
-
-def _prefixed(params: Parameters) -> Parameters:
-    return {f"policy.{name}": tensor for name, tensor in params.items()}
 
 
 def task_batched_outputs(
@@ -80,7 +84,7 @@ def task_batched_outputs(
     """
 
     def one_task(task_params: Parameters, task_obs: Observation) -> dict[str, th.Tensor]:
-        return functional_call(module, (_prefixed(task_params), _prefixed(shared)), (task_obs,))
+        return functional_call(module, (task_params, shared), (task_obs,))
 
     return vmap(one_task)(adapted, observation)
 

@@ -98,10 +98,15 @@ class AdvantageEstimator:
             values, last_values = rollout.values, rollout.last_values
         elif self.baseline == "linear":
             sources = [rollout] if fit_on is None else fit_on
-            weights = self.linear.fit(
-                th.cat([self._linear_features(source) for source in sources], dim=1),
-                th.cat([self._linear_targets(source) for source in sources], dim=1),
-            )
+            if len(sources) == 1 and sources[0].baseline_weights is not None:
+                weights = sources[0].baseline_weights
+            else:
+                weights = self.linear.fit(
+                    th.cat([self._linear_features(source) for source in sources], dim=1),
+                    th.cat([self._linear_targets(source) for source in sources], dim=1),
+                )
+            if fit_on is None:
+                rollout.baseline_weights = weights
             values = self.linear.predict(self._linear_features(rollout), weights).reshape(rows)
             last_values = th.zeros_like(values[:, 0])  # a batch end is a cut, not bootstrapped
         else:

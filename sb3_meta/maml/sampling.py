@@ -45,6 +45,8 @@ class Rollout:
     last_values: th.Tensor | None
     episode_returns: list[list[float]] = field(default_factory=list)
     episode_stats: list[list[dict[str, Any]]] = field(default_factory=list)
+    #: the linear baseline's per-task weights fitted on this rollout, once computed
+    baseline_weights: th.Tensor | None = None
 
     @property
     def n_tasks(self) -> int:

@@ -26,7 +26,7 @@ import pytest
 import torch as th
 from torch.func import functional_call
 
-import sb3_meta.maml.maml as maml_module
+import sb3_meta.maml.meta_gradient as meta_gradient_module
 from sb3_meta import EMAML, MAML
 from sb3_meta.common.envs.maml_tasks import TwoArmedBanditVecEnv
 from sb3_meta.common.functional import exploration_surrogate, leave_one_out_mean
@@ -180,7 +180,7 @@ def _centred_on_own_batch(log_probs: list[th.Tensor], post_returns: th.Tensor) -
 def test_the_check_rejects_known_wrong_estimators(
     wrong_surrogate: Any, linear_targets: dict[str, th.Tensor], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(maml_module, "exploration_surrogate", wrong_surrogate)
+    monkeypatch.setattr(meta_gradient_module, "exploration_surrogate", wrong_surrogate)
     samples = estimates(make_model(EMAML, LINEAR))
     assert z_scores(samples, linear_targets["exact"], [linear_targets["gap_direction"]])[-1] > 6.0
 

@@ -1,0 +1,57 @@
+"""MAML / EMAML on Krazy World: the batched env, the heuristics of the test protocol, CnnPolicy on images."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+import krazy_gym
+from sb3_meta import EMAML, MAML, evaluate_meta_policy
+
+th.set_num_threads(1)
+
+TINY = {"n_tasks": 2, "n_steps_per_task": 24, "envs_per_task": 2, "eval_freq": 0, "meta_steps": 1}
+
+
+def innermost(venv: object) -> object:
+    while hasattr(venv, "venv"):
+        venv = venv.venv
+    return venv
+
+
+@pytest.mark.parametrize("algo", [MAML, EMAML])
+def test_krazy_world_local_observations(algo: type[MAML]) -> None:
+    model = algo("MlpPolicy", "KrazyWorld-v0", seed=0, **TINY)
+    assert type(innermost(model.env)).__name__ == "KrazyWorldVecEnv"  # krazy_gym's batched env
+    model.learn(96)
+    assert model.num_timesteps == 96
+    tasks = model.held_out_tasks()[:3]
+    report = evaluate_meta_policy(model, tasks)
+    assert report.pre_update_returns is not None and report.pre_update_returns.shape == (3,)
+    assert set(report.heuristics) == {"tile_types_visited", "death_tile_deaths", "goals"}
+    assert all(values.shape == (3,) for values in report.heuristics.values())
+    assert np.allclose(report.heuristics["goals"], report.post_update_returns)  # reward = goals collected
+    env = gym.make("KrazyWorld-v0")
+    obs, _ = env.reset(seed=0, options={"task": tasks[0]})
+    action, _ = model.adapt(tasks[0], seed=0).predict(obs, deterministic=True)
+    assert env.action_space.contains(int(action))
+
+
+def test_krazy_world_images_with_cnn_policy() -> None:
+    cnn = {**TINY, "n_steps_per_task": 64, "envs_per_task": 4}  # enough steps to collect a goal or two
+    model = EMAML("CnnPolicy", "krazy_gym:KrazyWorld-Image-v0", seed=0, **cnn)
+    assert model.observation_space.shape == (3, 40, 40)  # transposed for SB3's CNN
+    model.learn(256)
+    task = model.held_out_tasks()[0]
+    env = gym.make("KrazyWorld-Image-v0")
+    obs, _ = env.reset(seed=0, options={"task": task})
+    adapted = model.adapt(task, seed=0)
+    action, _ = adapted.predict(obs, deterministic=True)
+    assert env.action_space.contains(int(action))
+    assert any(not th.equal(a, b) for a, b in zip(adapted.parameters(), model.policy.parameters(), strict=True))
+
+
+def test_krazy_gym_ids_are_recognised() -> None:
+    assert "KrazyWorld-v0" in krazy_gym.registered_ids()
