@@ -246,7 +246,8 @@ class KrazyWorldVecEnv(TaskVecEnv):
             entered,
         )
         consumed = result.consumed
-        self._codes[consumed, self._pos[consumed]] = self._normal_code[consumed]
+        cells = self._codes.shape[1]
+        self._codes.reshape(-1)[consumed * cells + self._pos.take(consumed)] = self._normal_code.take(consumed)
         self._visited |= result.visited
         self._goals += result.reward.astype(np.int64)
         self._died = result.died

@@ -28,6 +28,14 @@ NO_TILE = -1  # "final" tile of a step whose move was blocked
 TILE_BIT = np.left_shift(1, np.arange(N_TILES, dtype=np.int64))
 
 
+@cache
+def row_starts(n: int, stride: int) -> np.ndarray:
+    """``[0, stride, 2 * stride, ...]`` (``n`` entries): where each env's row starts in a flattened batch."""
+    starts = np.arange(n, dtype=np.int64) * stride
+    starts.flags.writeable = False
+    return starts
+
+
 @dataclass(frozen=True)
 class Geometry:
     """Index maps between board cells (row-major, ``size**2``) and padded flat indices."""
@@ -156,8 +164,8 @@ def step_many(
     """
     # Flat indices into the whole batch (env row * cells + cell): one `take` per lookup, no 2-D fancy indexing.
     n, cells = board.shape
-    flat_board, base = board.reshape(-1), np.arange(n) * cells
-    offset = offsets.reshape(-1).take(np.arange(n) * 4 + actions)
+    flat_board, base = board.reshape(-1), row_starts(n, cells)
+    offset = offsets.reshape(-1).take(row_starts(n, 4) + actions)
     energy -= 1
     here = base + pos
     # The first move, for every env at once.

@@ -11,7 +11,7 @@ from functools import cache
 
 import numpy as np
 
-from krazy_gym.core.dynamics import Geometry
+from krazy_gym.core.dynamics import Geometry, row_starts
 from krazy_gym.core.tiles import AGENT_COLOR, N_TILES, TILE_COLORS
 
 WINDOW_CELLS = 9
@@ -48,9 +48,10 @@ def _position_key_energy(
     budget: int,
     geo: Geometry,
 ) -> np.ndarray:
-    out.reshape(-1)[np.arange(len(pos)) * out.shape[1] + start + geo.padded_to_cell[pos]] = 1.0
+    flat = out.reshape(-1)
+    flat[row_starts(len(pos), out.shape[1]) + (geo.padded_to_cell.take(pos) + start)] = 1.0
     out[:, -2] = has_key
-    out[:, -1] = np.minimum(energy / budget, 1.0)
+    out[:, -1] = np.minimum(energy * (1.0 / budget), 1.0)
     return out
 
 
@@ -61,7 +62,7 @@ def encode_local(
     n = len(pos)
     dim = local_obs_dim(geo.size)
     out = np.zeros((n, dim), dtype=np.float32)
-    window = codes.reshape(-1).take((np.arange(n) * codes.shape[1] + pos)[:, None] + geo.window)
+    window = codes.reshape(-1).take((row_starts(n, codes.shape[1]) + pos)[:, None] + geo.window)
     out.reshape(-1)[_one_hot_offsets(n, dim, WINDOW_CELLS) + window] = 1.0
     return _position_key_energy(out, WINDOW_CELLS * N_TILES, pos, has_key, energy, budget, geo)
 
