@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import pathlib
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, TypeVar, cast
 
@@ -89,9 +90,10 @@ class RL2(RecurrentPPO):
     :param use_sde: generalised state-dependent exploration (continuous actions)
     :param sde_sample_freq: resampling period of the gSDE noise (-1: once per rollout)
     :param target_kl: stop an update's epochs early past this KL divergence (None: never)
-    :param eval_freq: every ``eval_freq`` env steps, evaluate on ``n_eval_tasks`` fixed held-out tasks and log
-        ``eval/explore_return``, ``eval/exploit_return``, ``eval/gap`` (None: no periodic evaluation; the
-        paper evaluates after every update, ``n_steps * n_envs``)
+    :param eval_freq: every ``eval_freq`` env steps, evaluate on ``n_eval_tasks`` fixed held-out tasks (one
+        trial each, see ``evaluate_meta_policy``) and log ``eval/explore_return``, ``eval/exploit_return``,
+        ``eval/gap`` and the Krazy World heuristics; 0 or None turns it off (the paper evaluates after every
+        update, ``n_steps * n_envs``). Needs the env as an id or callable (it builds the test envs from it).
     :param n_eval_tasks: number of held-out test tasks (paper: 64)
     :param eval_task_seed: seed of the env whose task stream the held-out tasks are drawn from, once (the
         training sub-envs use ``seed + i``)
@@ -133,7 +135,7 @@ class RL2(RecurrentPPO):
         use_sde: bool = False,
         sde_sample_freq: int = -1,
         target_kl: float | None = None,
-        eval_freq: int | None = None,
+        eval_freq: int | None = 100_000,
         n_eval_tasks: int = 64,
         eval_task_seed: int = 1_000_000,
         env_kwargs: dict[str, Any] | None = None,
@@ -151,6 +153,8 @@ class RL2(RecurrentPPO):
         self._check_trial_hyperparameters()
         if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
             raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
+        if eval_freq is not None and eval_freq < 0:
+            raise ValueError(f"eval_freq must be >= 0 (0 turns the periodic evaluation off), got {eval_freq}")
         self.eval_freq = eval_freq
         self.n_eval_tasks = n_eval_tasks
         self.eval_task_seed = eval_task_seed
@@ -271,7 +275,13 @@ class RL2(RecurrentPPO):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfRL2:
-        if self.eval_freq:
+        if self.eval_freq and self.env_spec is None:
+            warnings.warn(
+                f"{type(self).__name__} got an env instance, from which it cannot build test envs: the periodic "
+                "held-out evaluation is off (pass eval_freq=0 to silence this; evaluate_meta_policy(model, tasks, "
+                "eval_env=...) still works)"
+            )
+        elif self.eval_freq:
             callbacks: list[BaseCallback] = [
                 MetaEvalCallback(self.eval_freq, self.held_out_tasks(), verbose=self.verbose)
             ]
