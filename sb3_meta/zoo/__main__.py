@@ -1,0 +1,3 @@
+from sb3_meta.zoo.launcher import main
+
+main()

@@ -1,0 +1,59 @@
+"""VecEnv wrappers the zoo launcher puts around the envs that rl-zoo3 builds."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
+
+from sb3_meta.common.wrappers import VecTrialWrapper
+
+
+def trial_vec_env(venv: VecEnv, episodes_per_trial: int = 5) -> VecEnv:
+    """RL² trial envs over the zoo's ``VecEnv`` of task envs: one episode of the result is one trial.
+
+    rl-zoo3 applies it as a ``vec_env_wrapper`` (the launcher adds it to the RL² family's hyperparameters, so it
+    is saved in ``config.yml`` and ``enjoy`` applies it too). The ``Monitor`` of each sub-env, inside, logs the
+    inner episodes to the zoo's monitor files; the ``VecMonitor`` outside reports whole trials to SB3.
+
+    :param venv: a ``VecEnv`` of envs of the task-distribution protocol
+    :param episodes_per_trial: inner episodes per trial, the algorithm's ``episodes_per_trial``
+    """
+    return VecMonitor(VecTrialWrapper(venv, episodes_per_trial))
+
+
+class TaskPerEpisode(VecEnvWrapper):
+    """Every episode of every sub-env on its own task, drawn from that sub-env's task stream, and known.
+
+    ``tasks[i]`` is the task of sub-env ``i``'s current episode. The task of the next episode is drawn and set
+    (``set_task``) as soon as an episode starts, so that the ``VecEnv``'s auto-reset starts it. Used by the
+    launcher's ``enjoy`` for the MAML family, which adapts to each episode's task before acting.
+
+    :param venv: a ``VecEnv`` of envs of the task-distribution protocol
+    """
+
+    def __init__(self, venv: VecEnv) -> None:
+        super().__init__(venv)
+        self.tasks: list[Any] = [None] * self.num_envs
+        self._next_tasks: list[Any] = [None] * self.num_envs
+
+    def _draw(self, index: int) -> Any:
+        task = self.venv.env_method("sample_tasks", 1, indices=[index])[0][0]
+        self.venv.env_method("set_task", task, indices=[index])
+        return task
+
+    def reset(self) -> VecEnvObs:
+        self.venv.reset()  # applies pending seeds, so that the tasks come from the seeded streams
+        self.tasks = [self._draw(index) for index in range(self.num_envs)]
+        observations = self.venv.reset()
+        self._next_tasks = [self._draw(index) for index in range(self.num_envs)]
+        return observations
+
+    def step_wait(self) -> VecEnvStepReturn:
+        observations, rewards, dones, infos = self.venv.step_wait()
+        for index in map(int, np.flatnonzero(dones)):
+            self.tasks[index] = self._next_tasks[index]
+            self._next_tasks[index] = self._draw(index)
+        return observations, rewards, dones, infos
