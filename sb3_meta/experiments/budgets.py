@@ -1,0 +1,151 @@
+"""The sizes of the paper's experiment: how many env steps, seeds and evaluations, and the hyperparameters.
+
+Every budget runs the protocol of Appendix C (``32`` training tasks per meta-iteration, ``64`` fixed held-out
+test tasks, an evaluation every ``eval_interval`` env steps); they differ in length and, for ``tiny``, in the
+size of everything so that the test suite can run it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from sb3_meta.maml import EMAML, MAML
+from sb3_meta.rl2 import ERL2, RL2
+
+#: algorithm name on the command line and in the CSV -> class
+ALGORITHMS: dict[str, type[Any]] = {"maml": MAML, "emaml": EMAML, "rl2": RL2, "erl2": ERL2}
+#: algorithm name -> family ("maml": pre/post-update returns, "rl2": explore/exploit episodes)
+FAMILIES = {"maml": "maml", "emaml": "maml", "rl2": "rl2", "erl2": "rl2"}
+#: the paper's two task distributions
+PAPER_ENVS = ("KrazyWorld-v0", "KrazyMaze-v0")
+#: the task stream the held-out test tasks come from; training envs are seeded with small seeds (seed + i)
+TEST_TASK_SEED = 2_018_000_003
+
+
+@dataclass(frozen=True)
+class Budget:
+    """One size of the experiment.
+
+    :param name: ``tiny``, ``small`` or ``full``
+    :param timesteps: env steps per run, per family (pre- and post-update sampling both count)
+    :param eval_interval: env steps between evaluations, per family; each chunk of training is rounded up to
+        whole meta-iterations (MAML: ``n_tasks * n_steps_per_task * (inner_steps + 1)`` steps; RL²: one
+        rollout, ``n_envs * n_steps`` steps), so the evaluations fall right after a meta-update
+    :param seeds: the seeds run by default
+    :param n_train_tasks: tasks per meta-iteration (paper: 32); RL² runs this many trials in parallel
+    :param n_test_tasks: fixed held-out test tasks (paper: 64)
+    :param random_episodes: episodes per held-out task of the random-agent reference
+    :param maml: constructor arguments of ``MAML`` / ``EMAML`` (beyond ``n_tasks``)
+    :param rl2: constructor arguments of ``RL2`` / ``ERL2`` (beyond ``n_envs``)
+    :param description: one line for ``--help`` and the logs
+    """
+
+    name: str
+    timesteps: dict[str, int]
+    eval_interval: dict[str, int]
+    seeds: tuple[int, ...]
+    n_train_tasks: int = 32
+    n_test_tasks: int = 64
+    random_episodes: int = 10
+    maml: dict[str, Any] = field(default_factory=dict)
+    rl2: dict[str, Any] = field(default_factory=dict)
+    description: str = ""
+
+    def hyperparameters(self, algo: str) -> dict[str, Any]:
+        """Constructor keyword arguments of ``algo`` (without ``policy``, ``env`` and ``seed``)."""
+        if FAMILIES[algo] == "maml":
+            return {"n_tasks": self.n_train_tasks, "eval_freq": 0, **self.maml}
+        return {"n_envs": self.n_train_tasks, "eval_freq": None, **self.rl2}
+
+    def meta_iteration_steps(self, algo: str) -> int:
+        """Env steps of one meta-iteration (one meta-update) of ``algo`` under this budget."""
+        hyper = self.hyperparameters(algo)
+        if FAMILIES[algo] == "maml":
+            per_task = (
+                hyper.get("n_steps_per_task", 500) // hyper.get("envs_per_task", 4) * hyper.get("envs_per_task", 4)
+            )
+            return int(hyper["n_tasks"] * per_task * (hyper.get("inner_steps", 1) + 1))
+        return int(hyper["n_envs"] * hyper.get("n_steps", 128))
+
+    def schedule(self, algo: str) -> list[int]:
+        """The env-step counts at which ``algo`` is evaluated, 0 (before training) included."""
+        family = FAMILIES[algo]
+        iteration = self.meta_iteration_steps(algo)
+        chunk = max(1, -(-self.eval_interval[family] // iteration)) * iteration
+        total = max(1, -(-self.timesteps[family] // iteration)) * iteration
+        return [0, *range(chunk, total, chunk), total]
+
+    def config(self, algo: str) -> dict[str, Any]:
+        """What identifies a run of ``algo`` under this budget (checked when a run resumes)."""
+        return {
+            "budget": self.name,
+            "schedule": self.schedule(algo),
+            "n_test_tasks": self.n_test_tasks,
+            "test_task_seed": TEST_TASK_SEED,
+            "hyperparameters": self.hyperparameters(algo),
+        }
+
+
+# The MAML family: the paper's values (Appendix B) where it gives them, the library's tuned defaults elsewhere
+# (inner_lr 0.1, meta_steps 5: see the MAML docstring). 32 tasks x 500 steps, pre and post: 32,000 steps a
+# meta-iteration.
+_MAML_PAPER: dict[str, Any] = {"n_steps_per_task": 500, "learning_rate": 1e-3, "ent_coef": 1e-3, "max_grad_norm": 1.0}
+
+# The RL² family: PPO on whole trials of 5 episodes (3 explore), 32 trials in parallel. The paper's β (1e-3),
+# clip 0.2, entropy 1e-3, GAE λ 0.997 and max grad norm 1.0; the rest sized for a 2-core CPU: a 64-unit LSTM
+# shared by actor and critic (no second LSTM for the critic), 4 PPO epochs on minibatches of 2,048 steps.
+# One rollout (a meta-iteration) is 32 trials x 256 steps = 8,192 env steps, several trials per env.
+_RL2_PAPER: dict[str, Any] = {
+    "episodes_per_trial": 5,
+    "explore_episodes": 3,
+    "n_steps": 256,
+    "batch_size": 2048,
+    "n_epochs": 4,
+    "learning_rate": 1e-3,
+    "gamma": 0.99,
+    "gae_lambda": 0.997,
+    "ent_coef": 1e-3,
+    "max_grad_norm": 1.0,
+    "policy_kwargs": {"lstm_hidden_size": 64, "enable_critic_lstm": False},
+}
+
+BUDGETS: dict[str, Budget] = {
+    "tiny": Budget(
+        name="tiny",
+        timesteps={"maml": 192, "rl2": 128},
+        eval_interval={"maml": 192, "rl2": 128},
+        seeds=(0,),
+        n_train_tasks=2,
+        n_test_tasks=4,
+        random_episodes=2,
+        maml={"n_steps_per_task": 48, "envs_per_task": 2, "meta_steps": 1, "policy_kwargs": {"net_arch": [8]}},
+        rl2={
+            "episodes_per_trial": 2,
+            "explore_episodes": 1,
+            "n_steps": 32,
+            "batch_size": 64,
+            "n_epochs": 1,
+            "policy_kwargs": {"lstm_hidden_size": 8, "net_arch": [8], "enable_critic_lstm": False},
+        },
+        description="a few meta-updates of tiny models, 1 seed: checks that everything runs (about a minute)",
+    ),
+    "small": Budget(
+        name="small",
+        timesteps={"maml": 3_200_000, "rl2": 1_600_000},
+        eval_interval={"maml": 160_000, "rl2": 80_000},
+        seeds=(0, 1),
+        maml=_MAML_PAPER,
+        rl2=_RL2_PAPER,
+        description="the paper's protocol at 1/8-1/16 of its length, 2 seeds (under an hour on 2 cores)",
+    ),
+    "full": Budget(
+        name="full",
+        timesteps={"maml": 25_000_000, "rl2": 25_000_000},
+        eval_interval={"maml": 320_000, "rl2": 320_000},
+        seeds=(0, 1, 2, 3, 4),
+        maml=_MAML_PAPER,
+        rl2=_RL2_PAPER,
+        description="the paper's scale, 25 M env steps per run, 5 seeds (days on 2 cores: see the README)",
+    ),
+}

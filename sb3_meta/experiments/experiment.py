@@ -1,0 +1,209 @@
+"""A whole experiment: every (env, algorithm, seed) run, the random agent, the merged CSV, figures and summary."""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sb3_meta.experiments.budgets import BUDGETS, FAMILIES, Budget
+from sb3_meta.experiments.figures import LABELS, make_figures
+from sb3_meta.experiments.protocol import EnvSpec, Log, Run, held_out_tasks, random_agent
+from sb3_meta.experiments.results import (
+    EVALUATION_COLUMNS,
+    RANDOM_AGENT_COLUMNS,
+    Row,
+    atomic_write,
+    read_rows,
+    write_rows,
+)
+
+#: env steps of one run of ``--budget full`` (the paper's scale), for the wall-time estimate
+FULL_SCALE_STEPS = 25_000_000
+
+
+@dataclass
+class ExperimentResult:
+    """What :func:`run_experiment` wrote: every evaluation row, the random agent per env, the files."""
+
+    rows: list[Row]
+    random: dict[str, Row]
+    figures: list[Path]
+    csv: Path
+    summary: Path
+    unfinished: list[str] = field(default_factory=list)
+
+
+def random_agent_rows(envs: Mapping[str, EnvSpec], budget: Budget, out: Path, log: Log = print) -> dict[str, Row]:
+    """The random agent on each env's held-out tasks, measured once and kept in ``random_agent.csv``."""
+    path = out / "random_agent.csv"
+    known = {row["env"]: row for row in read_rows(path, RANDOM_AGENT_COLUMNS)}
+    result: dict[str, Row] = {}
+    for name, env in envs.items():
+        row = known.get(name)
+        if row is None or (row["n_test_tasks"], row["episodes_per_task"]) != (
+            budget.n_test_tasks,
+            budget.random_episodes,
+        ):
+            tasks = held_out_tasks(env, budget.n_test_tasks)
+            row = {"env": name, **random_agent(env, tasks, budget.random_episodes)}
+            log(f"[{name}] random agent on the {len(tasks)} held-out tasks: return {row['return_mean']:.3f}")
+        known[name] = result[name] = row
+    write_rows(path, known.values(), RANDOM_AGENT_COLUMNS)
+    return result
+
+
+def _execute(run: Run, max_evaluations: int | None, threads: int | None) -> list[Row]:
+    if threads is not None:
+        import torch as th
+
+        th.set_num_threads(threads)
+    return run.execute(max_evaluations=max_evaluations)
+
+
+def _set_threads(threads: int | None) -> int | None:
+    import torch as th
+
+    previous = th.get_num_threads()
+    if threads is not None:
+        th.set_num_threads(threads)
+    return previous
+
+
+def run_experiment(
+    budget: Budget,
+    out: Path,
+    envs: Mapping[str, EnvSpec],
+    algos: Sequence[str],
+    seeds: Sequence[int] | None = None,
+    workers: int = 1,
+    max_evaluations: int | None = None,
+    threads: int | None = 1,
+    log: Log = print,
+) -> ExperimentResult:
+    """Run (or resume) every run of the experiment, then write ``evaluations.csv``, the figures and
+    ``summary.md`` in ``out``.
+
+    :param envs: env name -> registered id or callable making one env of the task-distribution protocol
+        (callables need ``workers=1``: they are not sent to other processes)
+    :param seeds: the seeds (default: the budget's)
+    :param workers: runs in parallel, each in its own process
+    :param max_evaluations: stop each run after this many new evaluations (re-run to continue)
+    :param threads: torch threads per run (``None``: torch's default). One is the fastest for these small
+        networks: on a loaded 2-core machine, two threads made the tiny budget 8x slower
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    seeds = list(budget.seeds if seeds is None else seeds)
+    runs = [Run(env, name, algo, seed, budget, out) for name, env in envs.items() for algo in algos for seed in seeds]
+    finished = [run.check() for run in runs]  # a foreign or damaged folder stops everything before any work
+    random = random_agent_rows(envs, budget, out, log)
+    todo = [run for run, done in zip(runs, finished, strict=True) if not done]
+    # The RL² family is the slower one: start it first so that parallel workers end together.
+    todo.sort(key=lambda run: FAMILIES[run.algo] != "rl2")
+    log(f"{len(runs)} runs, {len(runs) - len(todo)} already finished; budget {budget.name!r}: {budget.description}")
+    if workers > 1 and len(todo) > 1:
+        if any(not isinstance(run.env, str) for run in todo):
+            raise ValueError("workers > 1 needs registered env ids (a callable env cannot be sent to a worker)")
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            futures = [pool.submit(_execute, run, max_evaluations, threads) for run in todo]
+            try:
+                for future in futures:
+                    future.result()
+            except BaseException:
+                for future in futures:
+                    future.cancel()
+                raise
+    else:
+        previous = _set_threads(threads)
+        try:
+            for run in todo:
+                run.execute(max_evaluations=max_evaluations, log=log)
+        finally:
+            _set_threads(previous)
+    rows = [row for run in runs for row in run.rows()]
+    csv_path = out / "evaluations.csv"
+    write_rows(csv_path, rows, EVALUATION_COLUMNS)
+    figures = make_figures(rows, random, out)
+    unfinished = [run.label for run in runs if not run.check()]
+    summary = out / "summary.md"
+    text = summary_markdown(rows, random, budget, unfinished)
+    atomic_write(summary, lambda file: file.write(text))
+    return ExperimentResult(rows, random, figures, csv_path, summary, unfinished)
+
+
+def final_rows(rows: Sequence[Row]) -> dict[tuple[str, str], list[Row]]:
+    """The last evaluation of each run, grouped by (env, algorithm)."""
+    last: dict[tuple[str, str, int], Row] = {}
+    for row in rows:
+        key = (row["env"], row["algo"], row["seed"])
+        if key not in last or row["env_steps"] > last[key]["env_steps"]:
+            last[key] = row
+    envs = list(dict.fromkeys(row["env"] for row in rows))
+    order = list(LABELS)
+    grouped: dict[tuple[str, str], list[Row]] = {}
+    for key in sorted(last, key=lambda k: (envs.index(k[0]), order.index(k[1]) if k[1] in order else 99, k[2])):
+        grouped.setdefault(key[:2], []).append(last[key])
+    return grouped
+
+
+def _mean_std(values: Sequence[float]) -> str:
+    array = np.asarray(values, dtype=float)
+    return f"{array.mean():.3f} ± {array.std():.3f}" if len(array) > 1 else f"{array.mean():.3f}"
+
+
+def summary_markdown(rows: Sequence[Row], random: Mapping[str, Row], budget: Budget, unfinished: list[str]) -> str:
+    """The results table (final post-adaptation / exploit return, mean ± std over seeds), throughput and the
+    extrapolated wall time of the full budget."""
+    lines = [
+        f"# Results, budget `{budget.name}`",
+        "",
+        "Final return after adaptation on the held-out tasks (MAML family: after one VPG step; RL² family: mean of",
+        "the exploit episodes 4-5), mean ± standard deviation over seeds; before adaptation and the gap beside it.",
+        "",
+        "| env | algorithm | seeds | env steps | after adaptation | before adaptation | gap |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    grouped = final_rows(rows)
+    for env in dict.fromkeys([*(env for env, _ in grouped), *random]):
+        for (row_env, algo), finals in grouped.items():
+            if row_env != env:
+                continue
+            before = [r["pre_update_return"] if FAMILIES[algo] == "maml" else r["explore_return"] for r in finals]
+            steps = int(np.mean([r["env_steps"] for r in finals]))
+            lines.append(
+                f"| {env} | {LABELS.get(algo, algo)} | {len(finals)} | {steps:,} | "
+                f"{_mean_std([r['adapted_return'] for r in finals])} | {_mean_std(before)} | "
+                f"{_mean_std([r['gap'] for r in finals])} |"
+            )
+        if env in random:
+            value = f"{random[env]['return_mean']:.3f}"
+            lines.append(f"| {env} | random agent | - | 0 | {value} | {value} | 0 |")
+    lines += ["", "## Speed and the full budget", ""]
+    lines += [
+        "Env steps per second of each run (training and evaluations, from `wall_time_s`), and the wall time of one",
+        f"run of {FULL_SCALE_STEPS:,} env steps (`--budget full`) extrapolated linearly from that speed.",
+        "",
+        "| env | algorithm | env steps / s | one full-scale run |",
+        "|---|---|---|---|",
+    ]
+    total_hours = 0.0
+    for (env, algo), finals in grouped.items():
+        speeds = [r["env_steps"] / r["wall_time_s"] for r in finals if r["wall_time_s"] > 0 and r["env_steps"] > 0]
+        if speeds:
+            hours = FULL_SCALE_STEPS / float(np.mean(speeds)) / 3600
+            total_hours += hours
+            lines.append(f"| {env} | {LABELS.get(algo, algo)} | {np.mean(speeds):,.0f} | {hours:.1f} h |")
+    if total_hours:
+        lines += [
+            "",
+            f"One seed of every run above at full scale: {total_hours:.0f} h of one worker "
+            f"(× {len(BUDGETS['full'].seeds)} seeds for the full budget's default, divided by `--workers`).",
+        ]
+    if unfinished:
+        lines += ["", f"Unfinished runs (re-run the same command to continue): {', '.join(unfinished)}."]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,152 @@
+"""The paper's figures from the evaluation rows: learning curves, the gap figure, the Krazy World heuristics.
+
+Curves are means over seeds at each evaluation (the seeds of one algorithm share their schedule), with a band
+of ± one standard deviation over seeds; the random agent, measured on the same held-out tasks, is a dashed line.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_meta.experiments.budgets import FAMILIES
+from sb3_meta.experiments.results import Row
+
+LABELS = {"maml": "MAML", "emaml": "E-MAML", "rl2": "RL²", "erl2": "E-RL²"}
+COLORS = {"maml": "tab:blue", "emaml": "tab:orange", "rl2": "tab:green", "erl2": "tab:red"}
+HEURISTIC_TITLES = {
+    "tile_types_visited": "fraction of tile types visited",
+    "death_tile_deaths": "deaths on death tiles per episode",
+    "goals": "goals reached per episode",
+}
+
+
+def curve(rows: Sequence[Row], column: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Mean and standard deviation over seeds of ``column`` at each evaluation index, with the mean env steps.
+
+    :return: ``x`` (env steps), ``mean``, ``std`` (0 with one seed) and the number of seeds
+    """
+    by_index: dict[int, list[Row]] = {}
+    for row in rows:
+        by_index.setdefault(int(row["evaluation"]), []).append(row)
+    indices = sorted(by_index)
+    x = np.array([np.mean([row["env_steps"] for row in by_index[i]]) for i in indices], dtype=float)
+    values = [np.array([row[column] for row in by_index[i]], dtype=float) for i in indices]
+    mean = np.array([v.mean() for v in values])
+    std = np.array([v.std() for v in values])
+    return x, mean, std, len({row["seed"] for row in rows})
+
+
+def group(rows: Sequence[Row]) -> dict[tuple[str, str], list[Row]]:
+    grouped: dict[tuple[str, str], list[Row]] = {}
+    for row in rows:
+        grouped.setdefault((row["env"], row["algo"]), []).append(row)
+    return grouped
+
+
+def _band(axis: Any, x: np.ndarray, mean: np.ndarray, std: np.ndarray, **style: Any) -> None:
+    axis.plot(x, mean, **style)
+    axis.fill_between(x, mean - std, mean + std, color=style.get("color"), alpha=0.2, linewidth=0)
+
+
+def _random_line(axis: Any, value: float | None) -> None:
+    if value is not None and np.isfinite(value):
+        axis.axhline(value, color="black", linestyle="--", linewidth=1, label="random agent")
+
+
+def _finish(figure: Any, path: Path) -> Path:
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(figure)
+    return path
+
+
+def _envs_and_algos(rows: Sequence[Row]) -> tuple[list[str], list[str]]:
+    envs = list(dict.fromkeys(row["env"] for row in rows))
+    order = list(LABELS)
+    algos = sorted({row["algo"] for row in rows}, key=lambda a: order.index(a) if a in order else len(order))
+    return envs, algos
+
+
+def learning_curves(rows: Sequence[Row], random: dict[str, Row], path: Path) -> Path:
+    """Post-adaptation return (MAML family: after one inner step; RL² family: exploit episodes) against env
+    steps, one panel per env, as the paper's Figures 4 and 5."""
+    import matplotlib.pyplot as plt
+
+    envs, _ = _envs_and_algos(rows)
+    figure, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 4), squeeze=False)
+    grouped = group(rows)
+    for axis, env in zip(axes[0], envs, strict=True):
+        for (row_env, algo), runs in grouped.items():
+            if row_env == env:
+                x, mean, std, seeds = curve(runs, "adapted_return")
+                _band(axis, x, mean, std, color=COLORS.get(algo), label=f"{LABELS.get(algo, algo)} ({seeds} seeds)")
+        _random_line(axis, random.get(env, {}).get("return_mean"))
+        axis.set(title=env, xlabel="total env steps (pre- and post-update)", ylabel="return after adaptation")
+        axis.legend(fontsize=8)
+    return _finish(figure, path)
+
+
+def gap_figure(rows: Sequence[Row], path: Path) -> Path:
+    """Before against after adaptation for each env and algorithm, as the paper's Figure 6: pre- vs
+    post-update return (MAML family), explore vs exploit episodes (RL² family)."""
+    import matplotlib.pyplot as plt
+
+    envs, algos = _envs_and_algos(rows)
+    figure, axes = plt.subplots(
+        len(envs), len(algos), figsize=(3.6 * len(algos), 3 * len(envs)), squeeze=False, sharex="row"
+    )
+    grouped = group(rows)
+    for i, env in enumerate(envs):
+        for j, algo in enumerate(algos):
+            axis = axes[i][j]
+            runs = grouped.get((env, algo), [])
+            if FAMILIES.get(algo) == "maml":
+                pairs = (("pre_update_return", "pre-update"), ("post_update_return", "post-update"))
+            else:
+                pairs = (("explore_return", "explore episodes 1-3"), ("exploit_return", "exploit episodes 4-5"))
+            if runs:
+                for (column, label), style in zip(pairs, ({"linestyle": ":"}, {}), strict=True):
+                    x, mean, std, _ = curve(runs, column)
+                    _band(axis, x, mean, std, color=COLORS.get(algo), label=label, **style)
+                axis.legend(fontsize=7)
+            axis.set_title(f"{LABELS.get(algo, algo)}, {env}", fontsize=9)
+            axis.set_xlabel("env steps", fontsize=8)
+            axis.tick_params(labelsize=7)
+    return _finish(figure, path)
+
+
+def heuristics_figure(rows: Sequence[Row], random: dict[str, Row], env: str, path: Path) -> Path:
+    """The paper's Figure 7 on ``env``: tile types visited, deaths on death tiles and goals reached at test
+    time (after adaptation), with the random agent."""
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, 3, figsize=(15, 4), squeeze=False)
+    grouped = group(rows)
+    for axis, (key, title) in zip(axes[0], HEURISTIC_TITLES.items(), strict=True):
+        for (row_env, algo), runs in grouped.items():
+            if row_env == env:
+                x, mean, std, _ = curve(runs, key)
+                _band(axis, x, mean, std, color=COLORS.get(algo), label=LABELS.get(algo, algo))
+        _random_line(axis, random.get(env, {}).get(key))
+        axis.set(title=f"{title} ({env})", xlabel="total env steps")
+        axis.legend(fontsize=8)
+    return _finish(figure, path)
+
+
+def make_figures(rows: Sequence[Row], random: dict[str, Row], out: Path) -> list[Path]:
+    """Every figure the rows allow; the heuristics only for envs that report them (Krazy World)."""
+    if not rows:
+        return []
+    paths = [learning_curves(rows, random, out / "learning_curves.png"), gap_figure(rows, out / "gap.png")]
+    envs, _ = _envs_and_algos(rows)
+    for env in envs:
+        if any(np.isfinite(row["goals"]) for row in rows if row["env"] == env):
+            paths.append(heuristics_figure(rows, random, env, out / f"heuristics_{env}.png"))
+    return paths

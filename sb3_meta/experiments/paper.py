@@ -1,0 +1,77 @@
+"""Reproduce the experiments of Stadie, Yang et al. (2018): MAML, E-MAML, RL² and E-RL² on Krazy World and
+Krazy Maze under the protocol of Appendix C, as CSV and PNG.
+
+    python -m sb3_meta.experiments.paper --budget small --out results/small
+
+Re-running the same command continues unfinished runs from their last checkpoint and skips finished ones.
+See sb3_meta/experiments/README.md for the protocol, the budgets and the files written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from sb3_meta.experiments.budgets import ALGORITHMS, BUDGETS, PAPER_ENVS
+from sb3_meta.experiments.experiment import ExperimentResult, run_experiment
+from sb3_meta.experiments.results import ExperimentFileError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    budgets = "; ".join(f"{name}: {budget.description}" for name, budget in BUDGETS.items())
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_meta.experiments.paper",
+        description=(__doc__ or "").split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--budget", choices=list(BUDGETS), required=True, help=budgets)
+    parser.add_argument("--out", type=Path, required=True, help="experiment folder (created; reused to resume)")
+    parser.add_argument("--algos", nargs="+", choices=list(ALGORITHMS), default=list(ALGORITHMS))
+    parser.add_argument("--envs", nargs="+", default=list(PAPER_ENVS), help="task-distribution env ids")
+    parser.add_argument("--seeds", nargs="+", type=int, default=None, help="default: the budget's seeds")
+    parser.add_argument("--workers", type=int, default=1, help="runs in parallel, one process each")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per run (0: torch's default)")
+    parser.add_argument(
+        "--max-evaluations",
+        type=int,
+        default=None,
+        help="stop each run after this many new evaluations (re-run the command to continue)",
+    )
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> ExperimentResult:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.workers < 1:
+        parser.error("--workers must be at least 1")
+    if args.max_evaluations is not None and args.max_evaluations < 1:
+        parser.error("--max-evaluations must be at least 1")
+    import krazy_gym  # noqa: F401  (registers the ids)
+
+    try:
+        result = run_experiment(
+            BUDGETS[args.budget],
+            args.out,
+            envs={env: env for env in args.envs},
+            algos=args.algos,
+            seeds=args.seeds,
+            workers=args.workers,
+            max_evaluations=args.max_evaluations,
+            threads=args.threads or None,
+        )
+    except ExperimentFileError as error:
+        print(f"error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
+    print()
+    print(result.summary.read_text())
+    print(f"evaluations: {result.csv}")
+    for path in result.figures:
+        print(f"figure: {path}")
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,262 @@
+"""The protocol of the paper's Appendix C for one run (one env, one algorithm, one seed), resumable.
+
+A run trains in chunks of whole meta-iterations; after each chunk it evaluates the model on the fixed held-out
+tasks (``evaluate_meta_policy``: one VPG inner step for the MAML family, whole 5-episode trials for the RL²
+family), checkpoints the model atomically and appends one row to its CSV, in that order. A re-run of the same
+command reloads the checkpoint, re-evaluates it if its row was lost, and continues; a finished run is skipped.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_meta.common.env_util import check_task_protocol, make_env_factory, make_task_vec_env
+from sb3_meta.common.evaluation import HEURISTIC_KEYS, evaluate_meta_policy, heuristics_from_episode_stats
+from sb3_meta.experiments.budgets import ALGORITHMS, FAMILIES, TEST_TASK_SEED, Budget
+from sb3_meta.experiments.results import (
+    EVALUATION_COLUMNS,
+    ExperimentFileError,
+    Row,
+    append_row,
+    atomic_write,
+    read_json,
+    read_rows,
+    write_json,
+    write_rows,
+)
+from sb3_meta.version import __version__
+
+EnvSpec = str | Callable[[], gym.Env]
+POLICIES = {"maml": "MlpPolicy", "rl2": "MlpLstmPolicy"}
+Log = Callable[[str], None]
+
+
+def run_folder(out: Path, env_name: str, algo: str, seed: int) -> Path:
+    return out / "runs" / env_name / algo / f"seed_{seed}"
+
+
+def held_out_tasks(env: EnvSpec, n_tasks: int, seed: int = TEST_TASK_SEED) -> list[Any]:
+    """``n_tasks`` test tasks from a fresh env whose task stream is seeded with ``seed``, never trained on
+    (training envs are seeded with the run's small seeds)."""
+    single = make_env_factory(env)()
+    check_task_protocol(single)
+    single.reset(seed=seed)
+    tasks = list(single.unwrapped.sample_tasks(n_tasks))  # type: ignore[attr-defined]
+    single.close()
+    return tasks
+
+
+def random_agent(env: EnvSpec, tasks: Sequence[Any], episodes_per_task: int, seed: int = 0) -> Row:
+    """A uniform-random agent on ``tasks``: mean episode return (and the Krazy World heuristics) over
+    ``episodes_per_task`` episodes of each task, averaged over tasks."""
+    venv = make_task_vec_env(env, len(tasks), seed=seed)
+    for index, task in enumerate(tasks):
+        venv.env_method("set_task", task, indices=[index])
+    venv.reset()
+    venv.action_space.seed(seed)
+    running = np.zeros(len(tasks))
+    returns: list[list[float]] = [[] for _ in tasks]
+    stats: list[list[dict[str, Any]]] = [[] for _ in tasks]
+    while min(len(values) for values in returns) < episodes_per_task:
+        actions = np.array([venv.action_space.sample() for _ in tasks])
+        _, rewards, dones, infos = venv.step(actions)
+        running += rewards
+        for index in np.flatnonzero(dones).tolist():
+            if len(returns[index]) < episodes_per_task:
+                returns[index].append(float(running[index]))
+                if "episode_stats" in infos[index]:
+                    stats[index].append(infos[index]["episode_stats"])
+            running[index] = 0.0
+    venv.close()
+    per_task = np.array([np.mean(values) for values in returns])
+    heuristics = heuristics_from_episode_stats(stats)
+    return {
+        "n_test_tasks": len(tasks),
+        "episodes_per_task": episodes_per_task,
+        "return_mean": float(per_task.mean()),
+        "return_std": float(per_task.std()),
+        **{key: float(np.mean(heuristics[key])) if heuristics else np.nan for key in HEURISTIC_KEYS},
+    }
+
+
+def evaluation_row(model: Any, algo: str, tasks: Sequence[Any]) -> Row:
+    """The paper's test-time numbers of ``model`` on ``tasks`` (means over tasks).
+
+    ``adapted_return`` is what the learning curves show: the post-update return (MAML family) or the mean
+    return of the exploit episodes (RL² family); ``gap`` is it minus the pre-update / explore return.
+    """
+    report = evaluate_meta_policy(model, tasks)
+    row: Row = {}
+    if FAMILIES[algo] == "maml":
+        assert report.pre_update_returns is not None and report.post_update_returns is not None
+        before, after = report.pre_update_returns, report.post_update_returns
+        row["pre_update_return"], row["post_update_return"] = float(before.mean()), float(after.mean())
+    else:
+        assert report.explore_returns is not None and report.exploit_returns is not None
+        before, after = report.explore_returns, report.exploit_returns
+        row["explore_return"], row["exploit_return"] = float(before.mean()), float(after.mean())
+    row["adapted_return"], row["adapted_return_std"] = float(after.mean()), float(after.std())
+    row["gap"] = float(after.mean() - before.mean())
+    for key in HEURISTIC_KEYS:
+        row[key] = float(np.mean(report.heuristics[key])) if key in report.heuristics else np.nan
+    return row
+
+
+def _load_checkpoint(cls: type[Any], path: Path, env: EnvSpec, folder: Path) -> Any:
+    try:
+        return cls.load(path, env=env, device="cpu")
+    except Exception as error:  # zip, pickle, torch and the algorithms' own checks all raise their own types
+        raise ExperimentFileError(
+            f"{path} cannot be loaded as a {cls.__name__} checkpoint ({error}); delete {folder} to restart that run "
+            "from scratch, or pass another --out"
+        ) from error
+
+
+class Run:
+    """One (env, algorithm, seed) of an experiment, kept in ``run_folder(out, env_name, algo, seed)``:
+    ``run.json`` (settings, finished flag), ``model.zip`` (the last evaluated model), ``evaluations.csv``.
+
+    :param env: a registered env id or a callable making one env of the task-distribution protocol
+    :param env_name: the env's name in folders and CSVs (the id for a registered env)
+    :param algo: ``maml``, ``emaml``, ``rl2`` or ``erl2``
+    :param seed: the run's seed (training envs, networks, sampling)
+    :param budget: the experiment's size
+    :param out: the experiment folder
+    """
+
+    def __init__(self, env: EnvSpec, env_name: str, algo: str, seed: int, budget: Budget, out: Path) -> None:
+        if algo not in ALGORITHMS:
+            raise ValueError(f"unknown algorithm {algo!r}: choose among {', '.join(ALGORITHMS)}")
+        self.env, self.env_name, self.algo, self.seed, self.budget = env, env_name, algo, seed, budget
+        self.folder = run_folder(out, env_name, algo, seed)
+        self.state_path = self.folder / "run.json"
+        self.csv_path = self.folder / "evaluations.csv"
+        self.checkpoint = self.folder / "model.zip"
+        self.schedule = budget.schedule(algo)
+        self.config = {"env": env_name, "algo": algo, "seed": seed, **budget.config(algo)}
+
+    @property
+    def label(self) -> str:
+        return f"{self.env_name} {self.algo} seed {self.seed}"
+
+    def check(self) -> bool:
+        """Check the run's files against this run's settings; True if the run is already finished."""
+        state = read_json(self.state_path)
+        if state is None:
+            if self.csv_path.exists() or self.checkpoint.exists():
+                raise ExperimentFileError(
+                    f"{self.folder} holds results but no run.json, so they cannot be matched to settings: "
+                    "delete that folder to restart the run, or pass another --out"
+                )
+            return False
+        # JSON round trip so that tuples and lists compare alike
+        saved, wanted = state.get("config"), _plain(self.config)
+        if saved != wanted:
+            changed = sorted(key for key in wanted if not isinstance(saved, dict) or saved.get(key) != wanted[key])
+            raise ExperimentFileError(
+                f"{self.folder} holds a run made with other settings (differing: {', '.join(changed) or 'all'}; "
+                f"it was --budget {saved.get('budget') if isinstance(saved, dict) else '?'}): pass another --out, or "
+                "delete that folder to restart the run"
+            )
+        read_rows(self.csv_path, EVALUATION_COLUMNS)
+        return bool(state.get("finished"))
+
+    def rows(self) -> list[Row]:
+        return read_rows(self.csv_path, EVALUATION_COLUMNS)
+
+    def execute(self, max_evaluations: int | None = None, log: Log = print) -> list[Row]:
+        """Run (or continue) until the last evaluation of the schedule, or ``max_evaluations`` new ones."""
+        if self.check():
+            log(f"[{self.label}] finished earlier, skipped")
+            return self.rows()
+        self.folder.mkdir(parents=True, exist_ok=True)
+        write_json(self.state_path, {"config": self.config, "finished": False, "sb3_meta": __version__})
+        rows = self.rows()
+        model = self._model(rows)
+        steps = int(model.num_timesteps)
+        if steps not in self.schedule:
+            raise ExperimentFileError(
+                f"{self.checkpoint} is at {steps} env steps, which this run's schedule never checkpoints: it belongs "
+                f"to another experiment; delete {self.folder} to restart the run, or pass another --out"
+            )
+        kept = [row for row in rows if row["env_steps"] <= steps]
+        if len(kept) < len(rows):  # rows past the checkpoint: only a copied-in older checkpoint leaves these
+            write_rows(self.csv_path, kept, EVALUATION_COLUMNS)
+        rows = kept
+        tasks = held_out_tasks(self.env, self.budget.n_test_tasks)
+        wall = float(rows[-1]["wall_time_s"]) if rows else 0.0
+        done = 0
+        if not rows or rows[-1]["env_steps"] < steps:  # the checkpoint's own evaluation was not written
+            start = time.perf_counter()
+            row = evaluation_row(model, self.algo, tasks)
+            wall += time.perf_counter() - start
+            rows.append(self._record(model, row, len(rows), wall, log))
+            done += 1
+        elif rows:
+            log(f"[{self.label}] resumed at {steps:,} env steps ({len(rows)} evaluations kept)")
+        for target in self.schedule:
+            if target <= model.num_timesteps:
+                continue
+            if max_evaluations is not None and done >= max_evaluations:
+                return rows
+            start = time.perf_counter()
+            model.learn(target - model.num_timesteps, reset_num_timesteps=False)
+            row = evaluation_row(model, self.algo, tasks)
+            wall += time.perf_counter() - start
+            rows.append(self._record(model, row, len(rows), wall, log))
+            done += 1
+        write_json(self.state_path, {"config": self.config, "finished": True, "sb3_meta": __version__})
+        return rows
+
+    def _model(self, rows: list[Row]) -> Any:
+        cls = ALGORITHMS[self.algo]
+        if self.checkpoint.exists():
+            model = _load_checkpoint(cls, self.checkpoint, self.env, self.folder)
+            if type(model) is not cls or model.seed != self.seed:
+                raise ExperimentFileError(
+                    f"{self.checkpoint} is a {type(model).__name__} of seed {model.seed}, not {cls.__name__} of seed "
+                    f"{self.seed}: delete {self.folder} to restart that run, or pass another --out"
+                )
+            return model
+        if rows:
+            raise ExperimentFileError(
+                f"{self.csv_path} has {len(rows)} evaluations but {self.checkpoint} is missing, so the run cannot "
+                f"continue where they end: delete {self.folder} to restart that run"
+            )
+        hyperparameters = self.budget.hyperparameters(self.algo)
+        return cls(POLICIES[FAMILIES[self.algo]], self.env, seed=self.seed, **hyperparameters)
+
+    def _record(self, model: Any, row: Row, index: int, wall: float, log: Log) -> Row:
+        steps = int(model.num_timesteps)
+        row = {
+            "env": self.env_name,
+            "algo": self.algo,
+            "seed": self.seed,
+            "evaluation": index,
+            "env_steps": steps,
+            "meta_updates": steps // self.budget.meta_iteration_steps(self.algo),
+            **row,
+            "wall_time_s": wall,
+        }
+        atomic_write(self.checkpoint, model.save, binary=True)  # first the model, then its row
+        append_row(self.csv_path, row, EVALUATION_COLUMNS)
+        before = row.get("pre_update_return", row.get("explore_return"))
+        what = "post-update" if FAMILIES[self.algo] == "maml" else "exploit"
+        log(
+            f"[{self.label}] {steps:>11,} env steps  {what} return {row['adapted_return']:.3f} "
+            f"(before adaptation {before:.3f})  {wall:6.0f} s"
+        )
+        return row
+
+
+def _plain(value: Any) -> Any:
+    """``value`` as JSON reads it back (tuples become lists)."""
+    import json
+
+    return json.loads(json.dumps(value, default=str))

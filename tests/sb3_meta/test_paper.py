@@ -1,0 +1,134 @@
+"""The paper command: the tiny budget writes every file; runs resume after interruption; bad files are refused."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import matplotlib.image
+import pytest
+
+from sb3_meta.experiments import BUDGETS, ExperimentFileError, Run, run_experiment
+from sb3_meta.experiments.paper import main
+from sb3_meta.experiments.results import EVALUATION_COLUMNS, RANDOM_AGENT_COLUMNS, atomic_write, read_rows
+
+TINY = BUDGETS["tiny"]
+# Four evaluations per run (0 and after each of three meta-iterations), to interrupt one in the middle.
+LONGER = dataclasses.replace(TINY, timesteps={"maml": 576, "rl2": 192}, eval_interval={"maml": 192, "rl2": 64})
+ENV = {"KrazyWorld-v0": "KrazyWorld-v0"}
+
+
+def header(path: Path) -> list[str]:
+    return path.read_text().splitlines()[0].split(",")
+
+
+def steps_of(out: Path, algo: str) -> list[int]:
+    return [row["env_steps"] for row in Run("KrazyWorld-v0", "KrazyWorld-v0", algo, 0, LONGER, out).rows()]
+
+
+def test_tiny_budget_writes_every_csv_and_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    result = main(["--budget", "tiny", "--out", str(tmp_path)])
+    assert header(tmp_path / "evaluations.csv") == list(EVALUATION_COLUMNS)
+    assert header(tmp_path / "random_agent.csv") == list(RANDOM_AGENT_COLUMNS)
+    rows = read_rows(tmp_path / "evaluations.csv", EVALUATION_COLUMNS)
+    runs = {(row["env"], row["algo"], row["seed"]) for row in rows}
+    assert runs == {
+        (env, algo, 0) for env in ("KrazyWorld-v0", "KrazyMaze-v0") for algo in ("maml", "emaml", "rl2", "erl2")
+    }
+    for row in rows:
+        maml = row["algo"] in ("maml", "emaml")
+        before, after = ("pre_update_return", "post_update_return") if maml else ("explore_return", "exploit_return")
+        unused = ("explore_return", "exploit_return") if maml else ("pre_update_return", "post_update_return")
+        assert row["adapted_return"] == row[after]
+        assert row["gap"] == pytest.approx(row[after] - row[before], abs=1e-5)
+        assert all(math.isnan(row[column]) for column in unused)
+        krazy_world = row["env"] == "KrazyWorld-v0"
+        assert all(
+            math.isfinite(row[key]) == krazy_world for key in ("tile_types_visited", "death_tile_deaths", "goals")
+        )
+        assert row["wall_time_s"] > 0 or row["evaluation"] == 0
+    schedules = {algo: TINY.schedule(algo) for algo in ("maml", "rl2")}
+    for env, algo, seed in runs:
+        run_rows = [row for row in rows if (row["env"], row["algo"], row["seed"]) == (env, algo, seed)]
+        assert [row["env_steps"] for row in run_rows] == schedules["maml" if "maml" in algo else "rl2"]
+        assert [row["evaluation"] for row in run_rows] == list(range(len(run_rows)))
+    random = {row["env"]: row for row in read_rows(tmp_path / "random_agent.csv", RANDOM_AGENT_COLUMNS)}
+    assert set(random) == {"KrazyWorld-v0", "KrazyMaze-v0"} and random["KrazyMaze-v0"]["return_mean"] < 0
+    names = {path.name for path in result.figures}
+    assert names == {"learning_curves.png", "gap.png", "heuristics_KrazyWorld-v0.png"}
+    for path in result.figures:
+        height, width, _ = matplotlib.image.imread(path).shape
+        assert height > 200 and width > 200
+    summary = (tmp_path / "summary.md").read_text()
+    assert "| KrazyWorld-v0 | E-RL² | 1 |" in summary and "| KrazyMaze-v0 | random agent |" in summary
+    # the same command again skips every finished run and rewrites the same rows
+    capsys.readouterr()
+    main(["--budget", "tiny", "--out", str(tmp_path)])
+    assert "8 runs, 8 already finished" in capsys.readouterr().out
+    assert read_rows(tmp_path / "evaluations.csv", EVALUATION_COLUMNS) == rows
+
+
+def test_interrupted_run_resumes_without_duplicates(tmp_path: Path) -> None:
+    algos = ["emaml", "erl2"]
+    run_experiment(LONGER, tmp_path, ENV, algos, max_evaluations=2, log=lambda _: None)
+    assert steps_of(tmp_path, "emaml") == [0, 192] and steps_of(tmp_path, "erl2") == [0, 64]
+    first = Run("KrazyWorld-v0", "KrazyWorld-v0", "emaml", 0, LONGER, tmp_path).rows()
+    messages: list[str] = []
+    result = run_experiment(LONGER, tmp_path, ENV, algos, log=messages.append)
+    assert any("resumed at 192 env steps (2 evaluations kept)" in message for message in messages)
+    assert steps_of(tmp_path, "emaml") == [0, 192, 384, 576] and steps_of(tmp_path, "erl2") == [0, 64, 128, 192]
+    emaml = Run("KrazyWorld-v0", "KrazyWorld-v0", "emaml", 0, LONGER, tmp_path).rows()
+    assert emaml[:2] == first  # earlier rows are kept as they were
+    assert [row["evaluation"] for row in emaml] == [0, 1, 2, 3]
+    assert [row["meta_updates"] for row in emaml] == [0, 1, 2, 3]
+    assert all(a["wall_time_s"] < b["wall_time_s"] for a, b in zip(emaml, emaml[1:], strict=False))
+    assert len(result.rows) == 8 and not result.unfinished
+
+
+def test_lost_row_after_checkpoint_is_evaluated_again(tmp_path: Path) -> None:
+    run_experiment(LONGER, tmp_path, ENV, ["maml"], max_evaluations=2, log=lambda _: None)
+    run = Run("KrazyWorld-v0", "KrazyWorld-v0", "maml", 0, LONGER, tmp_path)
+    lines = run.csv_path.read_text().splitlines(keepends=True)
+    run.csv_path.write_text("".join(lines[:-1]))  # killed after the checkpoint at 192 steps, before its row
+    messages: list[str] = []
+    run_experiment(LONGER, tmp_path, ENV, ["maml"], max_evaluations=1, log=messages.append)
+    assert steps_of(tmp_path, "maml") == [0, 192]  # the checkpoint's evaluation, then no training yet
+    assert any(message.startswith("[KrazyWorld-v0 maml seed 0]         192 env steps") for message in messages)
+    run_experiment(LONGER, tmp_path, ENV, ["maml"], log=lambda _: None)
+    assert steps_of(tmp_path, "maml") == [0, 192, 384, 576]
+
+
+def test_damaged_or_foreign_files_give_a_clear_message(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["--budget", "tiny", "--out", str(tmp_path), "--algos", "maml", "--envs", "KrazyWorld-v0"]
+    run_experiment(LONGER, tmp_path, ENV, ["maml"], max_evaluations=1, log=lambda _: None)
+    with pytest.raises(SystemExit) as stop:  # same folder, another budget
+        main(argv)
+    assert stop.value.code == 2 and "made with other settings" in capsys.readouterr().err
+
+    run = Run("KrazyWorld-v0", "KrazyWorld-v0", "maml", 0, LONGER, tmp_path)
+    run.checkpoint.write_bytes(b"not a zip file")
+    with pytest.raises(ExperimentFileError, match="cannot be loaded as a MAML checkpoint"):
+        run_experiment(LONGER, tmp_path, ENV, ["maml"], log=lambda _: None)
+
+    run.csv_path.write_text("step,reward\n1,2\n")
+    with pytest.raises(ExperimentFileError, match="not a results file of this version"):
+        run_experiment(LONGER, tmp_path, ENV, ["maml"], log=lambda _: None)
+
+    (tmp_path / "random_agent.csv").write_text("\x00\x01garbage")
+    run.state_path.write_text("{not json")
+    with pytest.raises(ExperimentFileError, match="run.json is damaged"):
+        run_experiment(LONGER, tmp_path, ENV, ["maml"], log=lambda _: None)
+
+
+def test_atomic_write_keeps_the_old_file_when_interrupted(tmp_path: Path) -> None:
+    path = tmp_path / "model.zip"
+    path.write_text("old")
+
+    def interrupted(file: object) -> None:
+        file.write("half")  # type: ignore[attr-defined]
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(path, interrupted)
+    assert path.read_text() == "old" and list(tmp_path.iterdir()) == [path]
