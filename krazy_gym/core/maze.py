@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -76,61 +76,77 @@ class MazeTask:
         return cls(walls, start, goal, IDENTITY_MOVES if dynamics is None else check_moves(dynamics))
 
 
+@lru_cache(maxsize=16)
+def _interior_neighbours(size: int) -> tuple[tuple[int, ...], ...]:
+    """For every flat cell, its 4-neighbours that lie inside the outer wall ring."""
+    table = []
+    for cell in range(size * size):
+        row, col = divmod(cell, size)
+        table.append(
+            tuple(
+                (row + dr) * size + col + dc
+                for dr, dc in IDENTITY_MOVES
+                if 1 <= row + dr < size - 1 and 1 <= col + dc < size - 1
+            )
+        )
+    return tuple(table)
+
+
 def carve_perfect_maze(size: int, rng: np.random.Generator) -> np.ndarray:
     """A perfect maze on the interior of a ``size`` board: the free cells form a tree under 4-adjacency.
 
     Randomised growth: a wall cell next to exactly one free cell is carved, which adds one edge and no
     cycle; growth stops when no wall cell qualifies.
     """
-    walls = np.ones((size, size), dtype=bool)
-    first = (int(rng.integers(1, size - 1)), int(rng.integers(1, size - 1)))
-    walls[first] = False
-    steps = ((-1, 0), (1, 0), (0, -1), (0, 1))
-
-    def interior_neighbours(cell: tuple[int, int]) -> list[tuple[int, int]]:
-        return [
-            (cell[0] + dr, cell[1] + dc)
-            for dr, dc in steps
-            if 1 <= cell[0] + dr < size - 1 and 1 <= cell[1] + dc < size - 1
-        ]
-
-    frontier = [cell for cell in interior_neighbours(first)]
+    neighbours = _interior_neighbours(size)
+    wall = [True] * (size * size)
+    free_neighbours = [0] * (size * size)  # kept up to date as cells are carved
+    first = int(rng.integers(1, size - 1)) * size + int(rng.integers(1, size - 1))
+    frontier = [first]
+    draws = iter(rng.random(8 * size * size).tolist())  # more than the growth can use: each cell enters <= 4 times
     while frontier:
-        index = int(rng.integers(len(frontier)))
+        index = int(next(draws) * len(frontier))
         frontier[index], frontier[-1] = frontier[-1], frontier[index]
         cell = frontier.pop()
-        if not walls[cell]:
-            continue
-        if sum(not walls[nbr] for nbr in interior_neighbours(cell)) == 1:
-            walls[cell] = False
-            frontier.extend(nbr for nbr in interior_neighbours(cell) if walls[nbr])
-    return walls
+        if wall[cell] and (cell == first or free_neighbours[cell] == 1):
+            wall[cell] = False
+            for nbr in neighbours[cell]:
+                free_neighbours[nbr] += 1
+                if wall[nbr]:
+                    frontier.append(nbr)
+    return np.array(wall, dtype=bool).reshape(size, size)
+
+
+def flat_distances(free: list[bool], size: int, start: int) -> dict[int, int]:
+    """Shortest-path lengths (4-adjacency) from flat cell ``start`` to every free cell it reaches."""
+    seen = {start: 0}
+    queue = [start]
+    for cell in queue:
+        for nxt in (cell - size, cell + size, cell - 1, cell + 1):
+            if free[nxt] and nxt not in seen:
+                seen[nxt] = seen[cell] + 1
+                queue.append(nxt)
+    return seen
 
 
 def distances(walls: np.ndarray, source: tuple[int, int]) -> dict[tuple[int, int], int]:
-    """Shortest-path lengths (4-adjacency, identity moves) from ``source`` to every free cell reachable."""
-    seen = {source: 0}
-    queue = deque([source])
-    while queue:
-        r, c = queue.popleft()
-        for dr, dc in IDENTITY_MOVES:
-            nxt = (r + dr, c + dc)
-            if not walls[nxt] and nxt not in seen:
-                seen[nxt] = seen[(r, c)] + 1
-                queue.append(nxt)
-    return seen
+    """Shortest-path lengths (4-adjacency) from ``source`` to every free cell it reaches."""
+    size = walls.shape[0]
+    found = flat_distances((~walls).reshape(-1).tolist(), size, source[0] * size + source[1])
+    return {divmod(cell, size): dist for cell, dist in found.items()}
 
 
 def generate_maze(size: int, rng: np.random.Generator, permute_dynamics: bool = False) -> MazeTask:
     """Draw a maze task: a perfect maze, a start and a goal 5 to 40 steps apart along the maze."""
     walls = carve_perfect_maze(size, rng)
-    free = [(int(r), int(c)) for r, c in np.argwhere(~walls)]
-    for start in (free[i] for i in rng.permutation(len(free))):
-        goals = [cell for cell, dist in distances(walls, start).items() if MIN_PATH <= dist <= MAX_PATH]
+    free_cells = np.flatnonzero(~walls)
+    free = (~walls).reshape(-1).tolist()
+    for start in free_cells[rng.permutation(len(free_cells))].tolist():
+        goals = [cell for cell, dist in flat_distances(free, size, start).items() if MIN_PATH <= dist <= MAX_PATH]
         if goals:
             goal = goals[int(rng.integers(len(goals)))]
             break
-    else:  # unreachable for size >= 5: a perfect maze there has paths of 5 steps
+    else:  # unreachable for size >= 7: a perfect maze there has paths of 5 steps
         raise RuntimeError(f"no maze cell pair {MIN_PATH}-{MAX_PATH} steps apart on a {size}x{size} board")
     moves = tuple(IDENTITY_MOVES[i] for i in rng.permutation(4)) if permute_dynamics else IDENTITY_MOVES
-    return MazeTask(walls, start, goal, moves)
+    return MazeTask(walls, divmod(start, size), divmod(goal, size), moves)
