@@ -58,3 +58,8 @@ def hyperparameter_keys(algo: str) -> frozenset[str]:
 def constructor_default(algo: str, name: str) -> Any:
     """The default value of constructor argument ``name`` of ``algo``."""
     return constructor_parameters(ALGORITHMS[algo])[name].default
+
+
+def unknown_keys(algo: str, section: dict[str, Any]) -> set[str]:
+    """The keys of a hyperparameter section that neither rl-zoo3 nor ``algo``'s constructor accepts."""
+    return set(section) - hyperparameter_keys(algo)

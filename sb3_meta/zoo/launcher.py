@@ -15,7 +15,9 @@ Defaults added for the four algorithms: ``-conf`` the matching ``zoo_hyperparams
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, cast
 
@@ -62,8 +64,10 @@ def install() -> None:
     rl_zoo3.train.ExperimentManager = MetaExperimentManager  # type: ignore[misc]
 
 
-def _install_enjoy(algo: str) -> None:
-    """For the MAML family: the enjoy env knows each episode's task, and the "model" adapts to it."""
+@contextlib.contextmanager
+def _adapting_enjoy(algo: str) -> Iterator[None]:
+    """For the MAML family, while enjoy runs: the enjoy env knows each episode's task, and the "model" that
+    rl-zoo3 loads adapts to it (see :mod:`sb3_meta.zoo.enjoy`)."""
     import rl_zoo3.enjoy
     import rl_zoo3.utils
 
@@ -77,8 +81,12 @@ def _install_enjoy(algo: str) -> None:
         return made[-1]
 
     rl_zoo3.enjoy.create_test_env = create_test_env
-    loader = AdaptingLoader(cast(Any, ALGORITHMS[algo]), lambda: made[-1])
-    rl_zoo3.utils.ALGOS[algo] = cast(Any, loader)
+    rl_zoo3.utils.ALGOS[algo] = cast(Any, AdaptingLoader(cast(Any, ALGORITHMS[algo]), lambda: made[-1]))
+    try:
+        yield
+    finally:
+        rl_zoo3.enjoy.create_test_env = make_test_env
+        rl_zoo3.utils.ALGOS[algo] = ALGORITHMS[algo]
 
 
 def _option(argv: list[str], *flags: str) -> str | None:
@@ -139,12 +147,11 @@ def enjoy(argv: list[str]) -> None:
     install()
     argv = enjoy_argv(argv)
     algo = _option(argv, "--algo")
-    if algo in MAML_FAMILY:
-        _install_enjoy(algo)
     import rl_zoo3.enjoy
 
     sys.argv = ["sb3_meta.zoo enjoy", *argv]
-    rl_zoo3.enjoy.enjoy()
+    with _adapting_enjoy(algo) if algo in MAML_FAMILY else contextlib.nullcontext():
+        rl_zoo3.enjoy.enjoy()
 
 
 COMMANDS = {"train": train, "enjoy": enjoy}

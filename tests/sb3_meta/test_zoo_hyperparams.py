@@ -1,0 +1,83 @@
+"""zoo_hyperparams/*.yml and the Optuna search spaces: valid keys, the paper's values and ranges, constructible."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import optuna
+import pytest
+import torch as th
+import yaml
+
+pytest.importorskip("rl_zoo3")
+
+from sb3_meta.zoo.algorithms import ALGORITHMS, MAML_FAMILY, ZOO_KEYS, unknown_keys  # noqa: E402
+from sb3_meta.zoo.hyperparams_opt import CONVERTERS, SAMPLERS  # noqa: E402
+from sb3_meta.zoo.launcher import default_config  # noqa: E402
+
+SECTIONS = ("KrazyWorld-v0", "KrazyMaze-v0", "default")
+# Appendix B / C values that every section must hold (shared/design/algorithms.md).
+PAPER = {"learning_rate": 1e-3, "clip_range": 0.2, "ent_coef": 1e-3, "gae_lambda": 0.997}
+PAPER_MAML = {"n_tasks": 32, "n_steps_per_task": 500, "inner_steps": 1, "inner_algo": "vpg", "meta_algo": "ppo"}
+PAPER_RL2 = {"episodes_per_trial": 5, "explore_episodes": 3, "n_envs": 32}
+SMALL = {"maml": {"n_tasks": 2, "envs_per_task": 1, "n_steps_per_task": 8}, "rl2": {"n_envs": 2, "n_steps": 8}}
+SMALL["emaml"], SMALL["erl2"] = SMALL["maml"], SMALL["rl2"]
+
+
+def sections(algo: str) -> dict[str, dict[str, Any]]:
+    return yaml.safe_load(default_config(algo).read_text())
+
+
+def model_arguments(section: dict[str, Any]) -> dict[str, Any]:
+    """The constructor arguments rl-zoo3 would pass (zoo keys dropped, policy_kwargs evaluated)."""
+    kwargs = {key: value for key, value in section.items() if key not in ZOO_KEYS}
+    if isinstance(kwargs.get("policy_kwargs"), str):
+        kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"], {"dict": dict, "nn": th.nn})
+    return kwargs
+
+
+def test_unknown_keys_are_found() -> None:
+    assert unknown_keys("maml", {"n_step": 8, "inner_lr": 0.1, "n_timesteps": 10}) == {"n_step"}
+    assert unknown_keys("erl2", {"explore_episodes": 3, "seed": 0}) == {"seed"}  # the zoo passes seed itself
+    assert unknown_keys("emaml", {"exploration_weight": 1.0, "n_tasks": 4}) == set()
+
+
+@pytest.mark.parametrize("algo", list(ALGORITHMS))
+def test_hyperparameter_file(algo: str) -> None:
+    config = sections(algo)
+    assert default_config(algo) == Path(__file__).resolve().parents[2] / "zoo_hyperparams" / f"{algo}.yml"
+    assert set(SECTIONS) <= set(config)
+    for name in SECTIONS:
+        section = config[name]
+        assert unknown_keys(algo, section) == set(), f"{algo}.yml [{name}]"
+        assert section["n_timesteps"] > 0
+        paper = {**PAPER, **(PAPER_MAML if algo in MAML_FAMILY else PAPER_RL2)}
+        assert {key: section[key] for key in paper} == paper, f"{algo}.yml [{name}]"
+        assert 0.9 <= section["max_grad_norm"] <= 1.0
+        assert section["exploration_weight" if algo in MAML_FAMILY else "explore_episodes"] == (
+            {"maml": 0.0, "emaml": 1.0}.get(algo, 3)
+        )
+        # the section as the constructor gets it, on its env, at a small size
+        env = "KrazyMaze-v0" if name == "KrazyMaze-v0" else "KrazyWorld-v0"
+        model = ALGORITHMS[algo](env=env, **{**model_arguments(section), **SMALL[algo]})
+        assert model.gamma == section["gamma"]
+
+
+@pytest.mark.parametrize("algo", list(ALGORITHMS))
+def test_search_space(algo: str) -> None:
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0), direction="maximize")
+    for _ in range(12):
+        trial = study.ask()
+        params = SAMPLERS[algo](trial, 0, 1, {})
+        assert CONVERTERS[algo](trial.params) == params  # what --trial-id reloads
+        assert unknown_keys(algo, params) == set()
+        assert 0.0 <= params["gamma"] <= 1.0 and 0.9 <= params["gae_lambda"] <= 0.999
+        assert 0.9 <= params["max_grad_norm"] <= 1.0 and 0.1 <= params["clip_range"] <= 0.3
+        steps = ("inner_steps", "meta_steps") if algo in MAML_FAMILY else ("n_epochs",)
+        assert all(1 <= params.get(name, 1) <= 20 for name in steps)
+        model = ALGORITHMS[algo](
+            "MlpLstmPolicy" if algo not in MAML_FAMILY else "MlpPolicy", "KrazyWorld-v0", **{**params, **SMALL[algo]}
+        )
+        assert model.learning_rate == params["learning_rate"]
+        study.tell(trial, 0.0)
