@@ -83,6 +83,7 @@ def run_experiment(
     workers: int = 1,
     max_evaluations: int | None = None,
     threads: int | None = 1,
+    estimate_full_scale: bool = False,
     log: Log = print,
 ) -> ExperimentResult:
     """Run (or resume) every run of the experiment, then write ``evaluations.csv``, the figures and
@@ -95,6 +96,8 @@ def run_experiment(
     :param max_evaluations: stop each run after this many new evaluations (re-run to continue)
     :param threads: torch threads per run (``None``: torch's default). One is the fastest for these small
         networks: on a loaded 2-core machine, two threads made the tiny budget 8x slower
+    :param estimate_full_scale: add to ``summary.md`` the wall time of ``--budget full`` extrapolated from the
+        measured speed
     """
     out.mkdir(parents=True, exist_ok=True)
     seeds = list(budget.seeds if seeds is None else seeds)
@@ -131,7 +134,7 @@ def run_experiment(
     figures = make_figures(rows, random, out)
     unfinished = [run.label for run in runs if not run.check()]
     summary = out / "summary.md"
-    text = summary_markdown(rows, random, budget, unfinished)
+    text = summary_markdown(rows, random, budget, unfinished, estimate_full_scale)
     atomic_write(summary, lambda file: file.write(text))
     return ExperimentResult(rows, random, figures, csv_path, summary, unfinished)
 
@@ -156,14 +159,21 @@ def _mean_std(values: Sequence[float]) -> str:
     return f"{array.mean():.3f} ± {array.std():.3f}" if len(array) > 1 else f"{array.mean():.3f}"
 
 
-def summary_markdown(rows: Sequence[Row], random: Mapping[str, Row], budget: Budget, unfinished: list[str]) -> str:
-    """The results table (final post-adaptation / exploit return, mean ± std over seeds), throughput and the
-    extrapolated wall time of the full budget."""
+def summary_markdown(
+    rows: Sequence[Row],
+    random: Mapping[str, Row],
+    budget: Budget,
+    unfinished: list[str],
+    estimate_full_scale: bool = False,
+) -> str:
+    """The results table (final post-adaptation / exploit return, mean ± std over seeds), the measured speed and,
+    optionally, the wall time of the full budget extrapolated from it."""
     lines = [
         f"# Results, budget `{budget.name}`",
         "",
         "Final return after adaptation on the held-out tasks (MAML family: after one VPG step; RL² family: mean of",
-        "the exploit episodes 4-5), mean ± standard deviation over seeds; before adaptation and the gap beside it.",
+        "the exploit episodes of a trial), mean ± standard deviation over seeds; before adaptation (pre-update /",
+        "explore episodes) and the gap beside it. The random agent plays the same held-out tasks.",
         "",
         "| env | algorithm | seeds | env steps | after adaptation | before adaptation | gap |",
         "|---|---|---|---|---|---|---|",
@@ -183,22 +193,29 @@ def summary_markdown(rows: Sequence[Row], random: Mapping[str, Row], budget: Bud
         if env in random:
             value = f"{random[env]['return_mean']:.3f}"
             lines.append(f"| {env} | random agent | - | 0 | {value} | {value} | 0 |")
-    lines += ["", "## Speed and the full budget", ""]
+    lines += ["", "## Speed", ""]
     lines += [
-        "Env steps per second of each run (training and evaluations, from `wall_time_s`), and the wall time of one",
-        f"run of {FULL_SCALE_STEPS:,} env steps (`--budget full`) extrapolated linearly from that speed.",
+        "Env steps per second of each run (training and evaluations, from `wall_time_s`)"
+        + (
+            f", and the wall time of one run of {FULL_SCALE_STEPS:,} env steps (`--budget full`) extrapolated"
+            if estimate_full_scale
+            else "."
+        )
+        + (" linearly from that speed." if estimate_full_scale else ""),
         "",
-        "| env | algorithm | env steps / s | one full-scale run |",
-        "|---|---|---|---|",
+        "| env | algorithm | env steps / s |" + (" one full-scale run |" if estimate_full_scale else ""),
+        "|---|---|---|" + ("---|" if estimate_full_scale else ""),
     ]
     total_hours = 0.0
     for (env, algo), finals in grouped.items():
         speeds = [r["env_steps"] / r["wall_time_s"] for r in finals if r["wall_time_s"] > 0 and r["env_steps"] > 0]
         if speeds:
-            hours = FULL_SCALE_STEPS / float(np.mean(speeds)) / 3600
+            speed = float(np.mean(speeds))
+            hours = FULL_SCALE_STEPS / speed / 3600
             total_hours += hours
-            lines.append(f"| {env} | {LABELS.get(algo, algo)} | {np.mean(speeds):,.0f} | {hours:.1f} h |")
-    if total_hours:
+            estimate = f" {hours:.1f} h |" if estimate_full_scale else ""
+            lines.append(f"| {env} | {LABELS.get(algo, algo)} | {speed:,.0f} |{estimate}")
+    if estimate_full_scale and total_hours:
         lines += [
             "",
             f"One seed of every run above at full scale: {total_hours:.0f} h of one worker "

@@ -74,9 +74,12 @@ def _envs_and_algos(rows: Sequence[Row]) -> tuple[list[str], list[str]]:
     return envs, algos
 
 
-def learning_curves(rows: Sequence[Row], random: dict[str, Row], path: Path) -> Path:
+def learning_curves(rows: Sequence[Row], random: dict[str, Row], path: Path, show_before: bool = False) -> Path:
     """Post-adaptation return (MAML family: after one inner step; RL² family: exploit episodes) against env
-    steps, one panel per env, as the paper's Figures 4 and 5."""
+    steps, one panel per env, as the paper's Figures 4 and 5.
+
+    :param show_before: also draw the return before adaptation (pre-update / explore episodes), dotted
+    """
     import matplotlib.pyplot as plt
 
     envs, _ = _envs_and_algos(rows)
@@ -84,9 +87,16 @@ def learning_curves(rows: Sequence[Row], random: dict[str, Row], path: Path) -> 
     grouped = group(rows)
     for axis, env in zip(axes[0], envs, strict=True):
         for (row_env, algo), runs in grouped.items():
-            if row_env == env:
-                x, mean, std, seeds = curve(runs, "adapted_return")
-                _band(axis, x, mean, std, color=COLORS.get(algo), label=f"{LABELS.get(algo, algo)} ({seeds} seeds)")
+            if row_env != env:
+                continue
+            x, mean, std, seeds = curve(runs, "adapted_return")
+            label = f"{LABELS.get(algo, algo)} ({seeds} seed{'s' if seeds > 1 else ''})"
+            _band(axis, x, mean, std, color=COLORS.get(algo), label=label)
+            if show_before:
+                before = "pre_update_return" if FAMILIES.get(algo) == "maml" else "explore_return"
+                x, mean, std, _ = curve(runs, before)
+                style = {"color": COLORS.get(algo), "linestyle": ":"}
+                _band(axis, x, mean, std, label=f"{LABELS.get(algo, algo)} before adaptation", **style)
         _random_line(axis, random.get(env, {}).get("return_mean"))
         axis.set(title=env, xlabel="total env steps (pre- and post-update)", ylabel="return after adaptation")
         axis.legend(fontsize=8)
@@ -110,7 +120,7 @@ def gap_figure(rows: Sequence[Row], path: Path) -> Path:
             if FAMILIES.get(algo) == "maml":
                 pairs = (("pre_update_return", "pre-update"), ("post_update_return", "post-update"))
             else:
-                pairs = (("explore_return", "explore episodes 1-3"), ("exploit_return", "exploit episodes 4-5"))
+                pairs = (("explore_return", "explore episodes"), ("exploit_return", "exploit episodes"))
             if runs:
                 for (column, label), style in zip(pairs, ({"linestyle": ":"}, {}), strict=True):
                     x, mean, std, _ = curve(runs, column)

@@ -61,6 +61,7 @@ def main(argv: Sequence[str] | None = None) -> ExperimentResult:
             workers=args.workers,
             max_evaluations=args.max_evaluations,
             threads=args.threads or None,
+            estimate_full_scale=args.budget != "tiny",
         )
     except ExperimentFileError as error:
         print(f"error: {error}", file=sys.stderr)

@@ -16,6 +16,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+import krazy_gym  # noqa: F401  (registers the Krazy World ids, also in worker processes)
 from sb3_meta.common.env_util import check_task_protocol, make_env_factory, make_task_vec_env
 from sb3_meta.common.evaluation import HEURISTIC_KEYS, evaluate_meta_policy, heuristics_from_episode_stats
 from sb3_meta.experiments.budgets import ALGORITHMS, FAMILIES, TEST_TASK_SEED, Budget
@@ -30,6 +31,7 @@ from sb3_meta.experiments.results import (
     write_json,
     write_rows,
 )
+from sb3_meta.maml import MAML
 from sb3_meta.version import __version__
 
 EnvSpec = str | Callable[[], gym.Env]
@@ -85,15 +87,15 @@ def random_agent(env: EnvSpec, tasks: Sequence[Any], episodes_per_task: int, see
     }
 
 
-def evaluation_row(model: Any, algo: str, tasks: Sequence[Any]) -> Row:
-    """The paper's test-time numbers of ``model`` on ``tasks`` (means over tasks).
+def evaluation_row(model: Any, tasks: Sequence[Any]) -> Row:
+    """The paper's test-time numbers of ``model`` (any of the four algorithms) on ``tasks``, means over tasks.
 
     ``adapted_return`` is what the learning curves show: the post-update return (MAML family) or the mean
     return of the exploit episodes (RL² family); ``gap`` is it minus the pre-update / explore return.
     """
     report = evaluate_meta_policy(model, tasks)
     row: Row = {}
-    if FAMILIES[algo] == "maml":
+    if isinstance(model, MAML):
         assert report.pre_update_returns is not None and report.post_update_returns is not None
         before, after = report.pre_update_returns, report.post_update_returns
         row["pre_update_return"], row["post_update_return"] = float(before.mean()), float(after.mean())
@@ -194,7 +196,7 @@ class Run:
         done = 0
         if not rows or rows[-1]["env_steps"] < steps:  # the checkpoint's own evaluation was not written
             start = time.perf_counter()
-            row = evaluation_row(model, self.algo, tasks)
+            row = evaluation_row(model, tasks)
             wall += time.perf_counter() - start
             rows.append(self._record(model, row, len(rows), wall, log))
             done += 1
@@ -207,7 +209,7 @@ class Run:
                 return rows
             start = time.perf_counter()
             model.learn(target - model.num_timesteps, reset_num_timesteps=False)
-            row = evaluation_row(model, self.algo, tasks)
+            row = evaluation_row(model, tasks)
             wall += time.perf_counter() - start
             rows.append(self._record(model, row, len(rows), wall, log))
             done += 1
