@@ -6,8 +6,8 @@ The zoo builds an ``EvalCallback`` (``--eval-freq``, best-model saving) and, und
 scored as a whole. The subclasses here keep every behaviour of the zoo's callbacks for other algorithms, and for
 MAML, E-MAML, RL² and E-RL² score the model on fixed held-out tasks with :func:`sb3_meta.evaluate_meta_policy`:
 
-- held-out tasks: ``n_eval_episodes`` (``--eval-episodes``) tasks drawn once from the zoo's eval env, reseeded
-  with :data:`HELD_OUT_TASK_SEED` so that they are the same for every run and never trained on;
+- held-out tasks: ``n_eval_episodes`` (``--eval-episodes``) tasks drawn once from an env made as the zoo's eval
+  env, seeded with :data:`HELD_OUT_TASK_SEED`: the same tasks for every run, seed and algorithm, never trained on;
 - the score (``eval/mean_reward``, best-model selection, the Optuna objective): the mean post-update return
   (MAML family) or the mean exploit-episode return (RL² family), the returns the paper reports;
 - evaluation runs when due at the start of a rollout (right after a meta-update or PPO update, never in the middle
@@ -23,10 +23,13 @@ from typing import Any
 import numpy as np
 from rl_zoo3.callbacks import TrialEvalCallback
 from stable_baselines3.common.callbacks import EvalCallback
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.evaluation import MetaEvalReport, evaluate_meta_policy
 from sb3_meta.maml import MAML
 from sb3_meta.rl2 import RL2
+from sb3_meta.rl2.evaluation import draw_held_out_tasks
+from sb3_meta.zoo.wrappers import env_factory_like
 
 #: seed of the eval env's task stream from which the held-out tasks are drawn (fixed across runs and seeds)
 HELD_OUT_TASK_SEED = 1_000_003
@@ -55,6 +58,12 @@ def report_entries(model: Any, report: MetaEvalReport) -> dict[str, float]:
         entries = {"explore_return": explore, "exploit_return": exploit, "gap": exploit - explore}
     entries.update({key: float(np.mean(values)) for key, values in report.heuristics.items()})
     return entries
+
+
+def held_out_tasks(eval_env: VecEnv, n_tasks: int) -> list[Any]:
+    """``n_tasks`` tasks from the task stream of a bare env made as ``eval_env``'s sub-envs (same id and kwargs),
+    seeded with :data:`HELD_OUT_TASK_SEED`: the same tasks whatever wrappers the eval env has."""
+    return draw_held_out_tasks(env_factory_like(eval_env), n_tasks, HELD_OUT_TASK_SEED)
 
 
 class _MetaEvaluation(EvalCallback):
@@ -86,12 +95,10 @@ class _MetaEvaluation(EvalCallback):
             self._meta_evaluate_if_due()
 
     def held_out_tasks(self) -> list[Any]:
-        """The ``n_eval_episodes`` held-out tasks, drawn once from the eval env reseeded with the fixed seed."""
+        """The ``n_eval_episodes`` held-out tasks: drawn once from the task stream of an env made as the eval env
+        (same id and kwargs), seeded with :data:`HELD_OUT_TASK_SEED`."""
         if self._held_out_tasks is None:
-            self.eval_env.seed(HELD_OUT_TASK_SEED)
-            self.eval_env.reset()
-            tasks = self.eval_env.env_method("sample_tasks", self.n_eval_episodes, indices=[0])[0]
-            self._held_out_tasks = list(tasks)
+            self._held_out_tasks = held_out_tasks(self.eval_env, self.n_eval_episodes)
         return self._held_out_tasks
 
     def _evaluate_model(self) -> MetaEvalReport:

@@ -15,29 +15,17 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.policies import ActorCriticPolicy
-from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.maml import MAML
-from sb3_meta.zoo.wrappers import TaskPerEpisode
+from sb3_meta.zoo.wrappers import TaskPerEpisode, env_factory_like
 
 
 def _row(observation: Any, index: int) -> Any:
     if isinstance(observation, dict):
         return {key: value[index : index + 1] for key, value in observation.items()}
     return observation[index : index + 1]
-
-
-def env_factory_like(venv: VecEnv) -> Callable[[], gym.Env]:
-    """A callable making one env as sub-env 0 of ``venv`` was made (same id and kwargs, without rendering)."""
-    spec = venv.get_attr("spec", indices=[0])[0]
-    if spec is None:
-        raise ValueError("enjoy of a MAML-family model needs the enjoy env to come from a registered env id")
-    kwargs = {key: value for key, value in spec.kwargs.items() if key != "render_mode"}
-    env_id = spec.id
-    return lambda: gym.make(env_id, **kwargs)
 
 
 class AdaptingPolicy:

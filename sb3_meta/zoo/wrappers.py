@@ -1,9 +1,11 @@
-"""VecEnv wrappers the zoo launcher puts around the envs that rl-zoo3 builds."""
+"""VecEnv wrappers the zoo launcher puts around the envs that rl-zoo3 builds, and a helper to rebuild one."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
@@ -57,3 +59,13 @@ class TaskPerEpisode(VecEnvWrapper):
             self.tasks[index] = self._next_tasks[index]
             self._next_tasks[index] = self._draw(index)
         return observations, rewards, dones, infos
+
+
+def env_factory_like(venv: VecEnv) -> Callable[[], gym.Env]:
+    """A callable making one env as sub-env 0 of ``venv`` was made (same id and kwargs, without rendering)."""
+    spec = venv.get_attr("spec", indices=[0])[0]
+    if spec is None:
+        raise ValueError("cannot rebuild the env: its sub-envs have no gymnasium spec (make them from a registered id)")
+    kwargs = {key: value for key, value in spec.kwargs.items() if key != "render_mode"}
+    env_id = spec.id
+    return lambda: gym.make(env_id, **kwargs)

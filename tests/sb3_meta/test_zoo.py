@@ -9,9 +9,11 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
+from stable_baselines3.common.env_util import make_vec_env
 
 pytest.importorskip("rl_zoo3")
 
@@ -19,6 +21,8 @@ from sb3_meta import MAML  # noqa: E402
 from sb3_meta.common.schedules import LinearSchedule  # noqa: E402
 from sb3_meta.zoo import launcher  # noqa: E402
 from sb3_meta.zoo.algorithms import ALGORITHMS, MAML_FAMILY  # noqa: E402
+from sb3_meta.zoo.callbacks import held_out_tasks  # noqa: E402
+from sb3_meta.zoo.wrappers import trial_vec_env  # noqa: E402
 
 ENV = "KrazyWorld-v0"
 N_STEPS = 384
@@ -112,13 +116,8 @@ def test_continue_training(trained: Path, algo: str, monkeypatch: pytest.MonkeyP
     run(monkeypatch, launcher.train, [*argv, "--seed", "3", "-params", *TINY[algo]])
     before, after = ALGORITHMS[algo].load(first), ALGORITHMS[algo].load(run_folder(trained, algo, 2) / f"{ENV}.zip")
     assert 128 <= after.num_timesteps < N_STEPS  # rl-zoo3 restarts the step count when continuing
-    moved = [
-        not np.allclose(a, b)
-        for a, b in zip(
-            before.get_parameters()["policy"].values(), after.get_parameters()["policy"].values(), strict=True
-        )
-    ]  # noqa: E501
-    assert any(moved)
+    weights = [model.get_parameters()["policy"].values() for model in (before, after)]
+    assert any(not np.allclose(a, b) for a, b in zip(*weights, strict=True))  # it trained from the loaded weights
 
 
 def test_zoo_models_load_without_rl_zoo3(trained: Path) -> None:
@@ -151,3 +150,15 @@ def test_zoo_models_load_without_rl_zoo3(trained: Path) -> None:
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr[-3000:]
     assert result.stdout.split() == [word for algo in ALGORITHMS for word in (algo, "sb3_meta.common.schedules")]
+
+
+def test_held_out_tasks_are_the_same_for_every_algorithm_and_seed() -> None:
+    def zoo_env(seed: int) -> Any:
+        return make_vec_env(lambda: gym.make(ENV), n_envs=1, seed=seed)
+
+    plain = held_out_tasks(zoo_env(0), 4)  # MAML family's eval env
+    assert held_out_tasks(trial_vec_env(zoo_env(7), 3), 4) == plain  # RL² family's, another run seed
+    training = zoo_env(0)
+    training.reset()
+    trained_on = training.env_method("sample_tasks", 64)[0]  # the first tasks a run of seed 0 trains on
+    assert not any(task == other for task in plain for other in trained_on)

@@ -76,8 +76,7 @@ def test_search_space(algo: str) -> None:
         assert 0.9 <= params["max_grad_norm"] <= 1.0 and 0.1 <= params["clip_range"] <= 0.3
         steps = ("inner_steps", "meta_steps") if algo in MAML_FAMILY else ("n_epochs",)
         assert all(1 <= params.get(name, 1) <= 20 for name in steps)
-        model = ALGORITHMS[algo](
-            "MlpLstmPolicy" if algo not in MAML_FAMILY else "MlpPolicy", "KrazyWorld-v0", **{**params, **SMALL[algo]}
-        )
+        policy = "MlpPolicy" if algo in MAML_FAMILY else "MlpLstmPolicy"
+        model = ALGORITHMS[algo](policy, "KrazyWorld-v0", **{**params, **SMALL[algo]})
         assert model.learning_rate == params["learning_rate"]
         study.tell(trial, 0.0)
