@@ -132,12 +132,12 @@ BUDGETS: dict[str, Budget] = {
     ),
     "small": Budget(
         name="small",
-        timesteps={"maml": 3_200_000, "rl2": 1_600_000},
-        eval_interval={"maml": 160_000, "rl2": 80_000},
+        timesteps={"maml": 1_600_000, "rl2": 1_600_000},
+        eval_interval={"maml": 96_000, "rl2": 96_000},
         seeds=(0, 1),
         maml=_MAML_PAPER,
         rl2=_RL2_PAPER,
-        description="the paper's protocol at 1/8-1/16 of its length, 2 seeds (under an hour on 2 cores)",
+        description="the paper's protocol at 1/16 of its length (1.6 M env steps a run), 2 seeds; about an hour",
     ),
     "full": Budget(
         name="full",
