@@ -17,6 +17,7 @@ from sb3_meta.common.functional import (
     PolicyOutputs,
     exploration_surrogate,
     inner_sgd_step,
+    leave_one_out_mean,
     stack_for_tasks,
     task_batched_outputs,
 )
@@ -105,9 +106,12 @@ class MetaGradientMixin(MetaEnvMixin):
             # The E-MAML term (Eq. 4, right): λ (R̂_post − b) Σ_{τ̄ ∈ D_pre} ∇θ log π_θ(τ̄). R̂_post is the task's
             # post-update reward per step: the outer surrogate above is a mean over steps, so this keeps the
             # two terms of Eq. 4 (whose MAML term is per trajectory) in their relative weight.
-            exploration = exploration_surrogate(exploration_log_probs, post.rollout.reward_per_step())
+            post_returns = post.rollout.reward_per_step()
+            exploration = exploration_surrogate(exploration_log_probs, post_returns)
             loss = loss - self.exploration_weight * exploration
             logs["exploration_term"] = self.exploration_weight * exploration.item()
+            # the size of the term's per-task weight |R̂_post − b| (its value above averages out across tasks)
+            logs["exploration_weight_abs"] = (post_returns - leave_one_out_mean(post_returns)).abs().mean().item()
         return loss, logs
 
     # ---------------------------------------------------------------------------------------- sampling

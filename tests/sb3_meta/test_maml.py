@@ -187,7 +187,7 @@ def test_save_load_round_trip(algo: type[MAML], tmp_path: Any) -> None:
     loaded = algo.load(path, env=bandit)
     assert loaded.n_tasks == 2 and loaded.learn_inner_lr
     assert th.equal(loaded.inner_lrs, model.inner_lrs)  # type: ignore[arg-type]
-    assert not th.allclose(loaded.inner_lrs, th.full_like(loaded.inner_lrs, 0.1))  # type: ignore[arg-type]
+    assert not th.allclose(loaded.inner_lrs, th.full_like(loaded.inner_lrs, 0.5))  # type: ignore[arg-type]
     obs = np.ones((5, 1), dtype=np.float32)
     assert np.array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
     task = model.held_out_tasks()[0]
