@@ -69,7 +69,7 @@ def time_ppo(
     env_id: str, n_envs: int, timesteps: int | None, seed: int, n_steps: int | None = None
 ) -> dict[str, float]:
     venv = make_task_vec_env(env_id, n_envs, seed=seed)
-    kwargs = {} if n_steps is None else {"n_steps": n_steps, "batch_size": n_steps * n_envs}
+    kwargs: dict[str, Any] = {} if n_steps is None else {"n_steps": n_steps, "batch_size": n_steps * n_envs}
     model = PPO("MlpPolicy", venv, seed=seed, **kwargs)
     timesteps = model.n_steps * n_envs if timesteps is None else timesteps
     start = time.perf_counter()

@@ -12,8 +12,8 @@ import pytest
 import torch as th
 
 from sb3_meta import EMAML, MAML, evaluate_meta_policy
-from sb3_meta.common.envs.maml_tasks import PointNavigationEnv, TwoArmedBanditEnv
 from sb3_meta.common.env_util import make_task_vec_env
+from sb3_meta.common.envs.maml_tasks import PointNavigationEnv, TwoArmedBanditEnv
 from sb3_meta.maml.sampling import set_tasks
 
 th.set_num_threads(1)
