@@ -28,10 +28,12 @@ def learned_to_explore(explore: float, exploit: float, memoryless_exploit: float
 @pytest.mark.slow
 def test_rl2_needs_and_uses_memory_across_episodes(memoryless_exploit: float) -> None:
     run = train_and_evaluate()
+    print(f"RL2: explore {run.explore:.3f}, exploit {run.exploit:.3f}, memoryless {memoryless_exploit:.3f}")
     assert learned_to_explore(run.explore, run.exploit, memoryless_exploit), (run, memoryless_exploit)
 
 
 @pytest.mark.slow
 def test_resetting_the_state_at_inner_episodes_fails(memoryless_exploit: float) -> None:
     run = train_and_evaluate(ResetAtInnerBoundariesPolicy)
+    print(f"reset variant: explore {run.explore:.3f}, exploit {run.exploit:.3f}, memoryless {memoryless_exploit:.3f}")
     assert not learned_to_explore(run.explore, run.exploit, memoryless_exploit), (run, memoryless_exploit)
