@@ -16,6 +16,7 @@ MAML, E-MAML, RL² and E-RL² score the model on fixed held-out tasks with :func
 
 from __future__ import annotations
 
+import copy
 import os
 import warnings
 from typing import Any
@@ -23,7 +24,7 @@ from typing import Any
 import numpy as np
 from rl_zoo3.callbacks import TrialEvalCallback
 from stable_baselines3.common.callbacks import EvalCallback
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_meta.common.evaluation import MetaEvalReport, evaluate_meta_policy
 from sb3_meta.maml import MAML
@@ -103,6 +104,9 @@ class _MetaEvaluation(EvalCallback):
 
     def _evaluate_model(self) -> MetaEvalReport:
         tasks = self.held_out_tasks()
+        training, evaluation = unwrap_vec_normalize(self.training_env), unwrap_vec_normalize(self.eval_env)
+        if training is not None and evaluation is not None and hasattr(training, "obs_rms"):
+            evaluation.obs_rms = copy.deepcopy(training.obs_rms)  # as EvalCallback syncs VecNormalize
         if isinstance(self.model, MAML):  # adapts and samples in the model's own task envs
             return evaluate_meta_policy(self.model, tasks)
         return evaluate_meta_policy(self.model, tasks, eval_env=self.eval_env)

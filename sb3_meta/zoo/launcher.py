@@ -19,6 +19,7 @@ import contextlib
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from types import ModuleType
 from typing import Any, cast
 
 import gymnasium as gym
@@ -59,9 +60,20 @@ def install() -> None:
     rl_zoo3.utils.ALGOS.update(ALGORITHMS)
     rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER.update(SAMPLERS)
     rl_zoo3.hyperparams_opt.HYPERPARAMS_CONVERTER.update(CONVERTERS)
-    rl_zoo3.exp_manager.EvalCallback = MetaEvalCallback  # type: ignore[misc]
-    rl_zoo3.exp_manager.TrialEvalCallback = MetaTrialEvalCallback  # type: ignore[misc]
-    rl_zoo3.train.ExperimentManager = MetaExperimentManager  # type: ignore[misc]
+    _replace(rl_zoo3.exp_manager, "EvalCallback", MetaEvalCallback)
+    _replace(rl_zoo3.exp_manager, "TrialEvalCallback", MetaTrialEvalCallback)
+    _replace(rl_zoo3.train, "ExperimentManager", MetaExperimentManager)
+
+
+def _replace(module: ModuleType, name: str, replacement: type) -> None:
+    """Swap ``module.name`` for a subclass of it, failing loudly if rl-zoo3 no longer has that name."""
+    original = getattr(module, name, None)
+    if original is not replacement and not (isinstance(original, type) and issubclass(replacement, original)):
+        raise RuntimeError(
+            f"{module.__name__}.{name} is not what sb3_meta.zoo extends (written for rl-zoo3 2.9); "
+            "install a matching rl-zoo3 (pip install 'rl_zoo3>=2.9,<3')"
+        )
+    setattr(module, name, replacement)
 
 
 @contextlib.contextmanager

@@ -17,6 +17,8 @@ optuna = pytest.importorskip("optuna")
 from sb3_meta import RL2  # noqa: E402
 from sb3_meta.zoo import launcher  # noqa: E402
 
+# an SQLAlchemy URL, e.g. postgresql+pg8000://postgres@127.0.0.1:5432/optuna (the database gets a study "zoo")
+POSTGRES_URL = "SB3_META_TEST_POSTGRES_URL"
 TINY = ["n_envs:2", "n_steps:32", "batch_size:64", "policy_kwargs:dict(lstm_hidden_size=8, net_arch=[8])"]
 
 
@@ -31,9 +33,9 @@ def worker(storage: str, folder: Path, seed: int) -> subprocess.Popen:
     )
 
 
-def test_two_workers_share_one_sqlite_study(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    storage = f"sqlite:///{tmp_path / 'study.db'}"
-    workers = [worker(storage, tmp_path / f"worker{seed}", seed) for seed in (1, 2)]  # start together, fresh file
+def run_two_workers(storage: str, folder: Path) -> optuna.Study:
+    """Two workers started together on ``storage``; each must finish its trial into the shared study."""
+    workers = [worker(storage, folder / f"worker{seed}", seed) for seed in (1, 2)]
     outputs = [process.communicate(timeout=240)[0] for process in workers]
     for process, output in zip(workers, outputs, strict=True):
         assert process.returncode == 0, output[-3000:]
@@ -43,6 +45,17 @@ def test_two_workers_share_one_sqlite_study(tmp_path: Path, monkeypatch: pytest.
     assert trials[0].params != trials[1].params  # each worker sampled its own (seeded) trial
     assert all(math.isfinite(trial.value) and trial.value >= 0 for trial in trials)  # held-out exploit return
     assert study.user_attrs["command"]
+    return study
+
+
+@pytest.mark.skipif(not os.environ.get(POSTGRES_URL), reason=f"set {POSTGRES_URL} to an empty PostgreSQL database")
+def test_two_workers_share_one_postgresql_study(tmp_path: Path) -> None:
+    run_two_workers(os.environ[POSTGRES_URL], tmp_path)
+
+
+def test_two_workers_share_one_sqlite_study(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    study = run_two_workers(storage, tmp_path)  # a fresh file: both workers create its tables at once
     for seed in (1, 2):  # each worker wrote its report (without pandas: the launcher's CSV writer)
         (report,) = (tmp_path / f"worker{seed}" / "rl2").glob("report_*.csv")
         rows = list(csv.DictReader(report.open()))
