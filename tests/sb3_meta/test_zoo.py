@@ -22,7 +22,7 @@ from sb3_meta.common.schedules import LinearSchedule  # noqa: E402
 from sb3_meta.zoo import launcher  # noqa: E402
 from sb3_meta.zoo.algorithms import ALGORITHMS, MAML_FAMILY  # noqa: E402
 from sb3_meta.zoo.callbacks import held_out_tasks  # noqa: E402
-from sb3_meta.zoo.wrappers import trial_vec_env  # noqa: E402
+from sb3_meta.zoo.wrappers import TaskPerEpisode, trial_vec_env  # noqa: E402
 
 ENV = "KrazyWorld-v0"
 N_STEPS = 384
@@ -162,3 +162,27 @@ def test_held_out_tasks_are_the_same_for_every_algorithm_and_seed() -> None:
     training.reset()
     trained_on = training.env_method("sample_tasks", 64)[0]  # the first tasks a run of seed 0 trains on
     assert not any(task == other for task in plain for other in trained_on)
+
+
+def test_task_per_episode_knows_each_episode_task() -> None:
+    venv = TaskPerEpisode(make_vec_env(lambda: gym.make(ENV), n_envs=2, seed=0))
+    venv.reset()
+    rng = np.random.default_rng(0)
+    played: list[Any] = []
+    for _ in range(300):
+        current = [env.unwrapped._task for env in venv.venv.envs]  # type: ignore[attr-defined]
+        assert all(task == known for task, known in zip(current, venv.tasks, strict=True))
+        played += [task for task in current if all(task is not seen for seen in played)]
+        venv.step(rng.integers(0, 4, size=2))
+    assert len(played) > 10 and all(a != b for i, a in enumerate(played) for b in played[i + 1 :])  # new tasks
+
+
+def test_launcher_defaults() -> None:
+    conf = str(launcher.default_config("erl2"))
+    assert launcher.train_argv(["--algo", "erl2", "-n", "5"]) == ["--algo", "erl2", "-n", "5", "-conf", conf]
+    assert launcher.train_argv(["--algo", "erl2", "-conf", "my.yml"]) == ["--algo", "erl2", "-conf", "my.yml"]
+    assert launcher.train_argv(["--algo", "ppo"]) == ["--algo", "ppo"]  # rl-zoo3's own algorithms: untouched
+    argv = launcher.enjoy_argv(["--algo", "maml", "--env", ENV])
+    assert argv == ["--algo", "maml", "--env", ENV, "-f", "logs", "--stochastic", "--no-render"]
+    argv = launcher.enjoy_argv(["--algo", "rl2", "--env", ENV, "-f", "runs", "--deterministic", "--no-render"])
+    assert argv == ["--algo", "rl2", "--env", ENV, "-f", "runs", "--deterministic", "--no-render"]
