@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import optuna
@@ -12,7 +14,9 @@ import yaml
 
 pytest.importorskip("rl_zoo3")
 
+from sb3_meta.common.schedules import LinearSchedule, parse_schedule  # noqa: E402
 from sb3_meta.zoo.algorithms import ALGORITHMS, MAML_FAMILY, ZOO_KEYS, unknown_keys  # noqa: E402
+from sb3_meta.zoo.exp_manager import MetaExperimentManager  # noqa: E402
 from sb3_meta.zoo.hyperparams_opt import CONVERTERS, SAMPLERS  # noqa: E402
 from sb3_meta.zoo.launcher import default_config  # noqa: E402
 
@@ -80,3 +84,20 @@ def test_search_space(algo: str) -> None:
         model = ALGORITHMS[algo](policy, "KrazyWorld-v0", **{**params, **SMALL[algo]})
         assert model.learning_rate == params["learning_rate"]
         study.tell(trial, 0.0)
+
+
+def test_schedules() -> None:
+    schedule = parse_schedule("lin_1e-3")
+    assert schedule == LinearSchedule(1e-3) and schedule(1.0) == 1e-3 and schedule(0.25) == pytest.approx(2.5e-4)
+    assert pickle.loads(pickle.dumps(schedule))(0.5) == pytest.approx(5e-4)
+    with pytest.raises(ValueError, match="lin_<initial value>"):
+        parse_schedule("exp_1e-3")
+    manager: Any = SimpleNamespace(algo="maml")
+    converted = MetaExperimentManager._preprocess_schedules(manager, {"learning_rate": "lin_0.01", "clip_range": 0.2})
+    assert converted == {"learning_rate": LinearSchedule(0.01), "clip_range": 0.2}  # numbers stay numbers
+    with pytest.raises(ValueError, match="clip_range is a constant"):
+        MetaExperimentManager._preprocess_schedules(manager, {"clip_range": "lin_0.2"})
+    manager.algo = "rl2"
+    assert MetaExperimentManager._preprocess_schedules(manager, {"clip_range": "lin_0.2"}) == {
+        "clip_range": LinearSchedule(0.2)
+    }
