@@ -12,6 +12,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 import yaml
 from stable_baselines3.common.env_util import make_vec_env
 
@@ -36,7 +37,11 @@ TINY["rl2"] = TINY["erl2"] = [*TINY["rl2"], "policy_kwargs:dict(lstm_hidden_size
 
 def run(monkeypatch: pytest.MonkeyPatch, command: Any, argv: list[str]) -> None:
     monkeypatch.setattr(sys, "argv", list(sys.argv))  # the launcher hands sys.argv to rl-zoo3: restore it after
-    command(argv)
+    threads = th.get_num_threads()  # --num-threads sets torch's, for the whole test process
+    try:
+        command(argv)
+    finally:
+        th.set_num_threads(threads)
 
 
 def run_folder(logs: Path, algo: str, run_id: int = 1) -> Path:
