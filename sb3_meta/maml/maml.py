@@ -300,19 +300,20 @@ class MAML(MetaGradientMixin, BaseAlgorithm):
         total_timesteps: int,
         callback: MaybeCallback = None,
         log_interval: int = 1,
-        tb_log_name: str = "MAML",
+        tb_log_name: str | None = None,
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfMAML:
         """Meta-train for ``total_timesteps`` env steps (pre- and post-update sampling both count).
 
         :param log_interval: dump the logs every this many meta-iterations
+        :param tb_log_name: the TensorBoard run name (default: the class name)
         """
         self._require_env()
         if self.eval_freq > 0:
             callback = self._with_eval_callback(callback)
         total_timesteps, callback = self._setup_learn(
-            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+            total_timesteps, callback, reset_num_timesteps, tb_log_name or type(self).__name__, progress_bar
         )
         callback.on_training_start(locals(), globals())
         iteration = 0

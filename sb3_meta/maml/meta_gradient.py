@@ -182,8 +182,9 @@ class MetaGradientMixin(MetaEnvMixin):
         """One meta-gradient estimate at the current θ, from a fresh meta-batch, without stepping.
 
         :return: the ascent direction on J, flat over ``self.policy.parameters()`` (zeros where a parameter gets
-            no gradient); the learned inner step sizes, if any, are not included. The first epoch of
-            ``learn()``'s meta-update follows exactly this estimate.
+            no gradient): −∇θ of the meta loss, so it also carries the entropy bonus (``ent_coef``) and, with
+            ``baseline="critic"``, the critic's descent direction; the learned inner step sizes, if any, are not
+            included. The first epoch of ``learn()``'s meta-update follows exactly this estimate.
         """
         data = self._collect_meta_batch(
             self._require_env(), self._sample_training_tasks(), self.inner_steps, self._generator

@@ -236,3 +236,10 @@ def test_eval_callback_logs_held_out_returns() -> None:
     assert logged and "eval/post_update_return" in logged[-1]
     assert len(model.held_out_tasks()) == 3
     assert model.held_out_tasks() == model.held_out_tasks()  # drawn once
+
+
+def test_tensorboard_logging(tmp_path: Any) -> None:
+    pytest.importorskip("tensorboard")
+    model = EMAML("MlpPolicy", bandit, tensorboard_log=str(tmp_path), seed=0, **TINY)
+    model.learn(32)
+    assert list(tmp_path.glob("EMAML_1/events.out.tfevents.*"))

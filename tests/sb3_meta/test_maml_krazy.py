@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -22,7 +24,7 @@ def innermost(venv: object) -> object:
 
 
 @pytest.mark.parametrize("algo", [MAML, EMAML])
-def test_krazy_world_local_observations(algo: type[MAML]) -> None:
+def test_krazy_world_local_observations(algo: type[MAML], tmp_path: Path) -> None:
     model = algo("MlpPolicy", "KrazyWorld-v0", seed=0, **TINY)
     assert type(innermost(model.env)).__name__ == "KrazyWorldVecEnv"  # krazy_gym's batched env
     model.learn(96)
@@ -37,6 +39,12 @@ def test_krazy_world_local_observations(algo: type[MAML]) -> None:
     obs, _ = env.reset(seed=0, options={"task": tasks[0]})
     action, _ = model.adapt(tasks[0], seed=0).predict(obs, deterministic=True)
     assert env.action_space.contains(int(action))
+    model.save(tmp_path / "model")
+    loaded = algo.load(tmp_path / "model", env="KrazyWorld-v0")
+    for a, b in zip(
+        model.adapt(tasks[1], seed=5).parameters(), loaded.adapt(tasks[1], seed=5).parameters(), strict=True
+    ):
+        assert th.equal(a, b)
 
 
 def test_krazy_world_images_with_cnn_policy() -> None:
