@@ -12,7 +12,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
-import torch as th
 import yaml
 from stable_baselines3.common.env_util import make_vec_env
 
@@ -36,12 +35,10 @@ TINY["rl2"] = TINY["erl2"] = [*TINY["rl2"], "policy_kwargs:dict(lstm_hidden_size
 
 
 def run(monkeypatch: pytest.MonkeyPatch, command: Any, argv: list[str]) -> None:
-    monkeypatch.setattr(sys, "argv", list(sys.argv))  # the launcher hands sys.argv to rl-zoo3: restore it after
-    threads = th.get_num_threads()  # --num-threads sets torch's, for the whole test process
-    try:
-        command(argv)
-    finally:
-        th.set_num_threads(threads)
+    # The launcher hands sys.argv to rl-zoo3: restore it after. No --num-threads in-process: with torch 2.13 on
+    # CPU, set_num_threads(1) then (2) in one process breaks batched torch.linalg.solve (MKL DLASWP error).
+    monkeypatch.setattr(sys, "argv", list(sys.argv))
+    command(argv)
 
 
 def run_folder(logs: Path, algo: str, run_id: int = 1) -> Path:
@@ -55,7 +52,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
     with pytest.MonkeyPatch.context() as monkeypatch:
         for algo in ALGORITHMS:
             argv = ["--algo", algo, "--env", ENV, "-f", str(logs), "-n", str(N_STEPS), "--seed", "0"]
-            argv += ["--eval-freq", "128", "--eval-episodes", "2", "--save-freq", "128", "--num-threads", "1"]
+            argv += ["--eval-freq", "128", "--eval-episodes", "2", "--save-freq", "128"]
             argv += ["-P"] if algo == "emaml" else []
             run(monkeypatch, launcher.train, [*argv, "-params", *TINY[algo], "learning_rate:'lin_1e-3'"])
     return logs

@@ -67,7 +67,7 @@ def test_two_workers_share_one_sqlite_study(tmp_path: Path, monkeypatch: pytest.
     argv = ["--algo", "rl2", "--env", "KrazyWorld-v0", "-n", "64", "-f", str(logs), "--eval-freq", "-1"]
     argv += ["--storage", storage, "--study-name", "zoo", "--trial-id", "1", "-params", *TINY]
     monkeypatch.setattr(sys, "argv", list(sys.argv))
-    launcher.train(argv)  # no --num-threads here: torch's thread count stays as it is
+    launcher.train(argv)  # no --num-threads in-process (see test_zoo.run)
     model = RL2.load(logs / "rl2" / "KrazyWorld-v0_1" / "KrazyWorld-v0.zip")
     stored = study.trials[1].params
     assert model.gamma == pytest.approx(1 - stored["one_minus_gamma"])
