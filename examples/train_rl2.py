@@ -22,7 +22,7 @@ if args.budget == "tiny":
     sizes = dict(n_envs=2, n_steps=32, batch_size=64, n_epochs=1, policy_kwargs=dict(lstm_hidden_size=8))
     timesteps, n_test_tasks = 128, 4
 else:  # 32 trials in parallel, rollouts of 32 x 256 steps; a couple of minutes on 2 cores
-    sizes = dict(n_envs=32, n_steps=256, batch_size=2048, n_epochs=4, policy_kwargs=dict(lstm_hidden_size=64))
+    sizes = dict(n_envs=32, n_steps=256, batch_size=2048, n_epochs=2, policy_kwargs=dict(lstm_hidden_size=64))
     timesteps, n_test_tasks = 300_000, 64
 
 # RL²: an LSTM policy sees [obs, previous action, reward, episode-boundary flag] and keeps its memory across the
