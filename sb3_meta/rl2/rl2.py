@@ -59,7 +59,7 @@ class RL2(RecurrentPPO):
     """RL² (Duan et al., 2016), as studied by Stadie, Yang et al. (2018), "Some Considerations on Learning to
     Explore via Meta-Reinforcement Learning", Sec. 3.3: an LSTM policy trained with PPO on whole trials.
 
-    The policy reads x_t = [o_t, a_{t−1}, r_{t−1}, d_{t−1}] (the paper's Eq. for x_t; d marks an inner episode
+    The policy reads x_t = [o_t, a_{t−1}, r_{t−1}, d_{t−1}] (the paper's RL² input; d marks an inner episode
     boundary) and carries its hidden state h_{t+1} = C(x_t, h_t) across the ``episodes_per_trial`` episodes of
     one task; a trial wrapper (:class:`~sb3_meta.TrialWrapper`) reports "done" only at the trial's end, so
     that sb3-contrib's ``RecurrentPPO`` resets the state, cuts its sequences and its GAE only between trials.
