@@ -12,10 +12,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 import yaml
 from stable_baselines3.common.env_util import make_vec_env
 
 pytest.importorskip("rl_zoo3")
+th.set_num_threads(1)  # as the other training tests; the zoo runs here are tiny and two cores are shared
 
 from sb3_meta import MAML  # noqa: E402
 from sb3_meta.common.schedules import LinearSchedule  # noqa: E402
