@@ -58,20 +58,17 @@ def random_agent_rows(envs: Mapping[str, EnvSpec], budget: Budget, out: Path, lo
 
 
 def _execute(run: Run, max_evaluations: int | None, threads: int | None) -> list[Row]:
+    _set_threads(threads)
+    return run.execute(max_evaluations=max_evaluations)
+
+
+def _set_threads(threads: int | None) -> None:
+    # Not restored afterwards: with torch 2.13 on CPU, raising the thread count again in the same process
+    # breaks batched torch.linalg.solve (the linear baseline's), with an MKL "SLASWP" error.
     if threads is not None:
         import torch as th
 
         th.set_num_threads(threads)
-    return run.execute(max_evaluations=max_evaluations)
-
-
-def _set_threads(threads: int | None) -> int | None:
-    import torch as th
-
-    previous = th.get_num_threads()
-    if threads is not None:
-        th.set_num_threads(threads)
-    return previous
 
 
 def run_experiment(
@@ -94,8 +91,9 @@ def run_experiment(
     :param seeds: the seeds (default: the budget's)
     :param workers: runs in parallel, each in its own process
     :param max_evaluations: stop each run after this many new evaluations (re-run to continue)
-    :param threads: torch threads per run (``None``: torch's default). One is the fastest for these small
-        networks: on a loaded 2-core machine, two threads made the tiny budget 8x slower
+    :param threads: torch threads per run (``None``: leave torch's setting). One is the fastest for these small
+        networks: on a loaded 2-core machine, two threads made the tiny budget 8x slower. Without workers this
+        sets the calling process's count, and leaves it so
     :param estimate_full_scale: add to ``summary.md`` the wall time of ``--budget full`` extrapolated from the
         measured speed
     """
@@ -122,12 +120,9 @@ def run_experiment(
                     future.cancel()
                 raise
     else:
-        previous = _set_threads(threads)
-        try:
-            for run in todo:
-                run.execute(max_evaluations=max_evaluations, log=log)
-        finally:
-            _set_threads(previous)
+        _set_threads(threads)
+        for run in todo:
+            run.execute(max_evaluations=max_evaluations, log=log)
     rows = [row for run in runs for row in run.rows()]
     csv_path = out / "evaluations.csv"
     write_rows(csv_path, rows, EVALUATION_COLUMNS)
