@@ -283,8 +283,9 @@ class MAML(MetaGradientMixin, BaseAlgorithm):
         logs: dict[str, float] = {}
         trainable = [p for group in self.policy.optimizer.param_groups for p in group["params"]]
         for epoch in range(self.meta_steps):
+            start, inner_before = time.perf_counter(), self._timings["inner_update"]
             loss, epoch_logs = self._meta_objective(data)
-            start = time.perf_counter()
+            start += self._timings["inner_update"] - inner_before  # the inner chain is timed on its own
             self.policy.optimizer.zero_grad()
             loss.backward()
             if self.max_grad_norm is not None:
