@@ -25,7 +25,9 @@ TINY = dict(lstm_hidden_size=8, net_arch=[8])
 
 @pytest.fixture(autouse=True)
 def one_torch_thread() -> Any:
-    # Two shared cores: torch's default threads oversubscribe them and make these tests several times slower.
+    # Two shared cores: with torch's default threads these tiny models stall on thread contention, several
+    # times slower. (test_zoo.run reports that toggling threads upset batched linalg.solve for it; running these
+    # tests before the MAML ones in one session did not reproduce that.)
     threads = th.get_num_threads()
     th.set_num_threads(1)
     yield
@@ -131,7 +133,16 @@ def test_erl2_masks_explore_rewards_for_the_gradient(explore_episodes: int) -> N
 
 def test_loaded_erl2_masks_as_the_saved_one(tmp_path: Any) -> None:
     make_env = scripted(episode_length=2, reward_table=[[1.0, 1.0]])
-    model = ERL2("MlpLstmPolicy", make_env, episodes_per_trial=3, explore_episodes=2, n_envs=2, n_steps=6, seed=1)
+    model = ERL2(
+        "MlpLstmPolicy",
+        make_env,
+        episodes_per_trial=3,
+        explore_episodes=2,
+        n_envs=2,
+        n_steps=6,
+        n_epochs=1,
+        policy_kwargs=TINY,
+    )
     model.save(tmp_path / "erl2")
     for loaded in (ERL2.load(tmp_path / "erl2", env=make_env), ERL2.load(tmp_path / "erl2")):
         if loaded.env is None:
@@ -200,6 +211,7 @@ def test_evaluation_callback_on_fixed_held_out_tasks(tmp_path: Any) -> None:
         n_envs=2,
         n_steps=16,
         eval_freq=32,
+        n_epochs=1,
         n_eval_tasks=6,
         policy_kwargs=TINY,
         seed=0,
@@ -218,14 +230,23 @@ def test_evaluation_callback_on_fixed_held_out_tasks(tmp_path: Any) -> None:
 
 
 def test_save_load_predictions_and_continued_training(tmp_path: Any) -> None:
-    model = RL2("MlpLstmPolicy", HiddenArmBanditEnv, episodes_per_trial=4, n_envs=2, n_steps=16, seed=2)
+    model = RL2(
+        "MlpLstmPolicy",
+        HiddenArmBanditEnv,
+        episodes_per_trial=4,
+        n_envs=2,
+        n_steps=16,
+        n_epochs=2,
+        policy_kwargs=TINY,
+        seed=2,
+    )
     model.learn(64)
     model.save(tmp_path / "rl2")
     loaded = RL2.load(tmp_path / "rl2", env=HiddenArmBanditEnv)
     assert loaded.episodes_per_trial == 4 and loaded.env_spec is HiddenArmBanditEnv
     rng = np.random.default_rng(0)
     obs = rng.random((2, *model.observation_space.shape)).astype(np.float32)
-    state = (rng.standard_normal((1, 2, 256)), rng.standard_normal((1, 2, 256)))
+    state = (rng.standard_normal((1, 2, 8)), rng.standard_normal((1, 2, 8)))
     starts = np.array([False, True])
     for m in (model, loaded):
         m.policy.set_training_mode(False)

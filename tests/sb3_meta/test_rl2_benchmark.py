@@ -8,10 +8,11 @@ from sb3_meta.rl2.benchmark import main
 
 
 def test_benchmark_runs_at_tiny_size(capsys: pytest.CaptureFixture[str]) -> None:
-    argv = ["--env", "sb3_meta.common.envs.bandit:HiddenArmBandit-v0", "--timesteps", "32", "--repeats", "2"]
+    argv = ["--env", "sb3_meta.common.envs.bandit:HiddenArmBandit-v0", "--timesteps", "32", "--repeats", "1"]
     argv += ["--episodes-per-trial", "2", "--n-envs", "2", "--n-steps", "16", "--batch-size", "16"]
-    result = main([*argv, "--n-epochs", "1", "--lstm-hidden-size", "8"])
-    assert [len(rates) for rates in result["rates"].values()] == [2, 2]
+    # --threads 0 keeps torch's thread count: toggling it in-process can upset other tests (see test_zoo.run).
+    result = main([*argv, "--n-epochs", "1", "--lstm-hidden-size", "8", "--threads", "0"])
+    assert [len(rates) for rates in result["rates"].values()] == [1, 1]
     assert all(rate > 0 for rates in result["rates"].values() for rate in rates)
     assert result["speedup"] == pytest.approx(result["medians"]["RL2"] / result["medians"]["RecurrentPPO"])
     assert "speedup (ratio of medians)" in capsys.readouterr().out
