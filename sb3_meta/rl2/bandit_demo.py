@@ -76,27 +76,27 @@ def train_and_evaluate(
     eval_freq: int = 0,
     **overrides: Any,
 ) -> BanditRun:
-    """Train RL² on the bandit (one torch thread) and evaluate it on the held-out tasks."""
-    threads = th.get_num_threads()
+    """Train RL² on the bandit and evaluate it on the held-out tasks.
+
+    Sets torch to one thread for the rest of the process (two shared cores; raising the count again in one
+    process breaks batched ``torch.linalg.solve`` with torch 2.13).
+    """
     th.set_num_threads(1)
-    try:
-        model = RL2(
-            policy,
-            make_bandit,
-            episodes_per_trial=EPISODES_PER_TRIAL,
-            explore_episodes=EXPLORE_EPISODES,
-            eval_freq=eval_freq,
-            n_eval_tasks=N_EVAL_TASKS,
-            eval_task_seed=EVAL_TASK_SEED,
-            seed=seed,
-            **{**HYPERPARAMETERS, **overrides},
-        )
-        start = time.perf_counter()
-        model.learn(total_timesteps)
-        seconds = time.perf_counter() - start
-        report = evaluate_meta_policy(model, model.held_out_tasks())
-    finally:
-        th.set_num_threads(threads)
+    model = RL2(
+        policy,
+        make_bandit,
+        episodes_per_trial=EPISODES_PER_TRIAL,
+        explore_episodes=EXPLORE_EPISODES,
+        eval_freq=eval_freq,
+        n_eval_tasks=N_EVAL_TASKS,
+        eval_task_seed=EVAL_TASK_SEED,
+        seed=seed,
+        **{**HYPERPARAMETERS, **overrides},
+    )
+    start = time.perf_counter()
+    model.learn(total_timesteps)
+    seconds = time.perf_counter() - start
+    report = evaluate_meta_policy(model, model.held_out_tasks())
     assert report.explore_returns is not None and report.exploit_returns is not None
     curve = [
         (steps, float(np.mean(r.explore_returns)), float(np.mean(r.exploit_returns)))

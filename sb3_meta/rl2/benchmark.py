@@ -67,10 +67,10 @@ def run_benchmark(
     """Alternate timed runs of RecurrentPPO and RL2; return their steps/s per run, medians and the ratio.
 
     The defaults are RecurrentPPO's own hyperparameters (``n_steps=128``, ``batch_size=128``, ``n_epochs=10``,
-    LSTM of 256 units) and 8 envs of 5-episode trials. ``threads`` sets torch's intra-op threads for both
-    (``None`` leaves torch's default).
+    LSTM of 256 units) and 8 envs of 5-episode trials. ``threads`` sets torch's intra-op threads for both, for
+    the rest of the process (``None`` leaves them; raising the count again in one process breaks batched
+    ``torch.linalg.solve`` with torch 2.13, so it is not restored).
     """
-    previous_threads = th.get_num_threads()
     if threads is not None:
         th.set_num_threads(threads)
     hyper = dict(
@@ -81,16 +81,13 @@ def run_benchmark(
         policy_kwargs=dict(lstm_hidden_size=lstm_hidden_size),
     )
     rates: dict[str, list[float]] = {"RecurrentPPO": [], "RL2": []}
-    try:
-        for repeat in range(repeats):
-            order = ("RecurrentPPO", "RL2") if repeat % 2 == 0 else ("RL2", "RecurrentPPO")
-            for algorithm in order:
-                rate = time_learn(algorithm, env_id, timesteps, episodes_per_trial, seed, **dict(hyper))
-                rates[algorithm].append(rate)
-                if verbose:
-                    print(f"run {repeat + 1}/{repeats}  {algorithm:<12}  {rate:9.1f} env steps/s", flush=True)
-    finally:
-        th.set_num_threads(previous_threads)
+    for repeat in range(repeats):
+        order = ("RecurrentPPO", "RL2") if repeat % 2 == 0 else ("RL2", "RecurrentPPO")
+        for algorithm in order:
+            rate = time_learn(algorithm, env_id, timesteps, episodes_per_trial, seed, **dict(hyper))
+            rates[algorithm].append(rate)
+            if verbose:
+                print(f"run {repeat + 1}/{repeats}  {algorithm:<12}  {rate:9.1f} env steps/s", flush=True)
     medians = {name: statistics.median(values) for name, values in rates.items()}
     result = {
         "env_id": env_id,

@@ -21,17 +21,9 @@ from sb3_meta.common.wrappers import VecExploreRewardMask, VecTrialWrapper
 from sb3_meta.rl2.evaluation import draw_held_out_tasks
 
 TINY = dict(lstm_hidden_size=8, net_arch=[8])
-
-
-@pytest.fixture(autouse=True)
-def one_torch_thread() -> Any:
-    # Two shared cores: with torch's default threads these tiny models stall on thread contention, several
-    # times slower. (test_zoo.run reports that toggling threads upset batched linalg.solve for it; running these
-    # tests before the MAML ones in one session did not reproduce that.)
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
+# As the other training tests: two shared cores, where torch's default threads stall these tiny models. Not
+# restored: raising the count again in one process breaks batched linalg.solve with torch 2.13 (see test_zoo).
+th.set_num_threads(1)
 
 
 def collect_one_rollout(model: RL2) -> None:

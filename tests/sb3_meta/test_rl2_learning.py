@@ -27,7 +27,7 @@ def learned_to_explore(explore: float, exploit: float, memoryless_exploit: float
 
 @pytest.mark.slow
 def test_rl2_needs_and_uses_memory_across_episodes(memoryless_exploit: float) -> None:
-    run = train_and_evaluate()
+    run = train_and_evaluate("MlpLstmPolicy")  # one torch thread from here on, as the other training tests
     print(f"RL2: explore {run.explore:.3f}, exploit {run.exploit:.3f}, memoryless {memoryless_exploit:.3f}")
     assert learned_to_explore(run.explore, run.exploit, memoryless_exploit), (run, memoryless_exploit)
 
