@@ -90,12 +90,16 @@ class LinearFeatureBaseline:
         eye = th.eye(gram.shape[-1], dtype=gram.dtype, device=gram.device)
         scale = gram.diagonal(dim1=1, dim2=2).mean(dim=1).clamp(min=1.0).reshape(-1, 1, 1)
         reg = self.reg_coeff
+        # The regularised normal matrix is symmetric positive definite: Cholesky, which is also immune to a
+        # oneMKL fault that breaks torch's batched LU solve after `torch.set_num_threads` changes (torch 2.13).
         for _ in range(6):
-            weights = th.linalg.solve(gram + reg * scale * eye, target).squeeze(-1)
-            if th.isfinite(weights).all():
-                return weights
+            factor, info = th.linalg.cholesky_ex(gram + reg * scale * eye)
+            if not bool(info.any()):
+                weights = th.cholesky_solve(target, factor).squeeze(-1)
+                if th.isfinite(weights).all():
+                    return weights
             reg *= 10.0
-        return th.zeros_like(weights)
+        return th.zeros_like(target.squeeze(-1))
 
     @staticmethod
     def predict(features: th.Tensor, weights: th.Tensor) -> th.Tensor:
