@@ -190,7 +190,6 @@ class KrazyWorldVecEnv(TaskVecEnv):
         self._present = np.zeros(n, dtype=np.int64)
         self._start = np.zeros(n, dtype=np.int64)
         self._normal_code = np.zeros(n, dtype=np.int8)
-        self._offsets = np.zeros((n, 4), dtype=np.int64)
         self._fixed_loaded = np.zeros(n, dtype=bool)
 
     def _touch(self, indices: np.ndarray) -> None:
@@ -205,6 +204,8 @@ class KrazyWorldVecEnv(TaskVecEnv):
         self._board = np.zeros((n, cells), dtype=np.int8)
         self._codes = np.zeros((n, cells), dtype=np.int8)
         self._partner = np.zeros((n, cells), dtype=np.int64)
+        self._landing = np.zeros((n, 8 * cells), dtype=np.int64)
+        self._entered = np.zeros((n, 8 * cells), dtype=np.int8)
 
     def _load(self, indices: np.ndarray) -> None:
         # A sub-env whose fixed task is loaded needs no Python work; others ask their env for the next task.
@@ -220,7 +221,9 @@ class KrazyWorldVecEnv(TaskVecEnv):
             self._init_board[index] = layout.board
             self._init_codes[index] = layout.palette[layout.board]
             self._partner[index] = layout.partner
-            self._offsets[index] = layout.offsets
+            landing, entered = layout.moves
+            self._landing[index] = landing.reshape(-1)
+            self._entered[index] = entered.reshape(-1)
             self._start[index] = layout.start
             self._present[index] = layout.present_types
             self._normal_code[index] = layout.palette[Tile.NORMAL]
@@ -237,7 +240,8 @@ class KrazyWorldVecEnv(TaskVecEnv):
         result = step_many(
             self._board,
             self._partner,
-            self._offsets,
+            self._landing,
+            self._entered,
             self._pos,
             self._has_key,
             self._energy,

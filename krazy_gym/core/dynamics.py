@@ -15,7 +15,7 @@ when the energy is 0.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -71,6 +71,34 @@ class Layout:
     partner: np.ndarray  # int64 [width**2], the partner teleporter of each teleporter cell, else -1
     palette: np.ndarray  # int8 [N_TILES]
     present_types: int  # bit t set when tile type t is on the board at reset (walls excluded)
+
+    @cached_property
+    def moves(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every move resolved in advance, ice slides included: ``(landing, entered)``, each ``[2, width**2, 4]``
+        over (has key, cell, button). ``landing`` is where the move ends before any tile effect (the cell itself
+        if blocked); ``entered`` is how many tiles it entered (0 if blocked; all but the last are ice).
+
+        Exact because what decides a move never changes during an episode: walls, locks and ice are never
+        consumed, and the key only switches between the two halves of the table.
+        """
+        cells = self.board.size
+        landing = np.repeat(np.arange(cells)[None, :, None], 4, axis=2).repeat(2, axis=0)
+        entered = np.zeros((2, cells, 4), dtype=np.int8)
+        interior = self.geometry.cell_to_padded
+        for has_key in (0, 1):
+            blocking = (self.board == WALL) | ((self.board == LOCK) & (has_key == 0))
+            here = np.repeat(interior[:, None], 4, axis=1)
+            count = np.zeros(here.shape, dtype=np.int8)
+            active = np.ones(here.shape, dtype=bool)
+            while active.any():
+                target = here + self.offsets
+                go = active & ~blocking[target]
+                here = np.where(go, target, here)
+                count += go
+                active = go & (self.board[here] == ICE)
+            landing[has_key, interior] = here
+            entered[has_key, interior] = count
+        return landing, entered
 
 
 def compile_task(task: KrazyTask) -> Layout:
@@ -149,7 +177,8 @@ class BatchStep(NamedTuple):
 def step_many(
     board: np.ndarray,
     partner: np.ndarray,
-    offsets: np.ndarray,
+    landing: np.ndarray,
+    entered_count: np.ndarray,
     pos: np.ndarray,
     has_key: np.ndarray,
     energy: np.ndarray,
@@ -159,39 +188,25 @@ def step_many(
 ) -> BatchStep:
     """One step of ``n`` envs at once; ``board``, ``pos``, ``has_key`` and ``energy`` are updated in place.
 
-    :param board: int8 ``[n, width**2]``; :param partner: ``[n, width**2]``; :param offsets: ``[n, 4]``
+    :param board: int8 ``[n, width**2]``; :param partner: ``[n, width**2]``
+    :param landing: ``[n, 2 * width**2 * 4]``, each env's :attr:`Layout.moves` ``landing`` table, flattened
+        (likewise ``entered_count``): the moves, ice slides included, resolved in advance
     :param entered: if given, a list of ``n`` lists that receive the tiles entered during the step, in order
     """
-    # Flat indices into the whole batch (env row * cells + cell): one `take` per lookup, no 2-D fancy indexing.
     n, cells = board.shape
     flat_board, base = board.reshape(-1), row_starts(n, cells)
-    offset = offsets.reshape(-1).take(row_starts(n, 4) + actions)
+    move = row_starts(n, 8 * cells) + (has_key * cells + pos) * 4 + actions
+    target = landing.reshape(-1).take(move)
+    count = entered_count.reshape(-1).take(move)
     energy -= 1
-    here = base + pos
-    # The first move, for every env at once.
-    target = here + offset
-    tile = flat_board.take(target)
-    moved = (tile != WALL) & ((tile != LOCK) | has_key)
-    here = np.where(moved, target, here)
+    moved = count > 0
+    here = base + target
+    tile = flat_board.take(here)
     final = np.where(moved, tile, NO_TILE).astype(np.int8)
-    visited = np.where(moved, TILE_BIT.take(tile), 0)
+    visited = np.where(moved, TILE_BIT.take(tile), 0) | np.where(count > 1, TILE_BIT[ICE], 0)
     if entered is not None:
         for index in np.flatnonzero(moved).tolist():
-            entered[index].append(int(tile[index]))
-    # Ice slides: the same move again, for the envs standing on ice, until none is.
-    active = np.flatnonzero(moved & (tile == ICE))
-    while len(active):
-        target = here.take(active) + offset.take(active)
-        tile = flat_board.take(target)
-        go = (tile != WALL) & ((tile != LOCK) | has_key.take(active))
-        active, target, tile = active[go], target[go], tile[go]
-        here[active] = target
-        final[active] = tile
-        visited[active] |= TILE_BIT.take(tile)
-        if entered is not None:
-            for index, code in zip(active.tolist(), tile.tolist(), strict=True):
-                entered[index].append(code)
-        active = active[tile == ICE]
+            entered[index].extend([ICE] * (int(count[index]) - 1) + [int(tile[index])])
 
     reward = (final == GOAL).astype(np.float32)
     got_key = final == KEY
@@ -200,7 +215,7 @@ def step_many(
     energy[got_energy] += energy_replenish
     consumed = np.flatnonzero((final == GOAL) | got_key | got_energy)
     flat_board[here.take(consumed)] = NORMAL
-    pos[:] = here - base
+    pos[:] = target
     teleported = np.flatnonzero(final == TELEPORTER)
     pos[teleported] = partner.reshape(-1).take(here.take(teleported))
     return BatchStep(reward, final == DEATH, final, visited, consumed)
