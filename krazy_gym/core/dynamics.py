@@ -2,8 +2,9 @@
 
 Boards are stored row-major with :data:`~krazy_gym.core.task.PAD` cells of wall around them, so that a move
 is an offset of the flat index and never needs a bounds check (off the board is a wall). The scalar version
-serves the single Gymnasium env, where numpy's per-call overhead would dominate; the batched version serves
-the vector env. Tests check that both agree step for step.
+walks the move (and any ice slide) tile by tile and serves the single Gymnasium env, where numpy's per-call
+overhead would dominate; the batched version serves the vector env and looks every move up in a table that
+:attr:`Layout.moves` resolves once per task. Tests check that both agree step for step.
 
 Order of effects in one step (krazy_world.md): the action costs 1 energy; the agent moves unless the move is
 blocked (a wall, the border, a lock without the key); on ice it repeats the same move for free until it stands
