@@ -98,10 +98,10 @@ class TaskVecEnv(VecEnv):
                 self.reset_infos[index] = self._reset_info(index)
 
     def step_async(self, actions: np.ndarray) -> None:
-        actions = np.asarray(actions).reshape(self.num_envs)
+        actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
         if actions.min() < 0 or actions.max() >= 4:
             raise ValueError(f"actions must be integers in [0, 4), got {actions}")
-        self._actions = actions.astype(np.int64)
+        self._actions = actions
 
     def step_wait(self) -> VecEnvStepReturn:
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
@@ -137,7 +137,7 @@ class TaskVecEnv(VecEnv):
                     infos[index] = final
             self._begin(finished)
             obs[finished] = self._observe(finished)
-        return obs, rewards.astype(np.float32), dones, infos
+        return obs, np.asarray(rewards, dtype=np.float32), dones, infos
 
     def close(self) -> None:
         for env in self.envs:
