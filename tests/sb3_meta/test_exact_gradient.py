@@ -37,8 +37,6 @@ OBSERVATION = 0.5  # not 1: the inner step moves weight and bias by different am
 N_PRE = 3  # pre-update (and post-update) pulls per task
 INNER_LR = 2.0
 N_TASKS = 64  # tasks per estimate
-# Tiny tensors: on a busy 2-core machine torch's intra-op threads cost more than they give (6x here).
-th.set_num_threads(1)
 N_ESTIMATES = 200
 LINEAR = {"net_arch": []}
 NONLINEAR = {"net_arch": {"pi": [4], "vf": []}}

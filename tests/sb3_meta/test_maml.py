@@ -13,8 +13,6 @@ from stable_baselines3.common.logger import KVWriter, Logger
 from sb3_meta import EMAML, MAML, evaluate_meta_policy
 from sb3_meta.common.envs.maml_tasks import PointNavigationEnv, TwoArmedBanditEnv, TwoArmedBanditVecEnv
 
-th.set_num_threads(1)  # tiny networks: threads only add contention
-
 ALGOS = [MAML, EMAML]
 TINY = {"n_tasks": 2, "n_steps_per_task": 8, "envs_per_task": 2, "eval_freq": 0, "meta_steps": 2}
 

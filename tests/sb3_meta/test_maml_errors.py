@@ -8,14 +8,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
-import torch as th
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_meta import EMAML, MAML
 from sb3_meta.common.envs.maml_tasks import PointNavigationEnv, TwoArmedBanditEnv, TwoArmedBanditVecEnv
-
-th.set_num_threads(1)
 
 TINY = {"n_tasks": 2, "n_steps_per_task": 4, "envs_per_task": 2, "eval_freq": 0}
 

@@ -26,8 +26,6 @@ from sb3_meta.common.functional import (
     task_batched_outputs,
 )
 
-th.set_num_threads(1)
-
 ACTION_SPACES = [
     spaces.Discrete(3),
     spaces.MultiDiscrete([2, 3]),

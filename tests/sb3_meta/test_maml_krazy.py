@@ -12,8 +12,6 @@ import torch as th
 import krazy_gym
 from sb3_meta import EMAML, MAML, evaluate_meta_policy
 
-th.set_num_threads(1)
-
 TINY = {"n_tasks": 2, "n_steps_per_task": 24, "envs_per_task": 2, "eval_freq": 0, "meta_steps": 1}
 
 

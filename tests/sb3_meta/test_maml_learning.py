@@ -9,14 +9,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch as th
 
 from sb3_meta import EMAML, MAML, evaluate_meta_policy
 from sb3_meta.common.env_util import make_task_vec_env
 from sb3_meta.common.envs.maml_tasks import PointNavigationEnv, TwoArmedBanditEnv
 from sb3_meta.maml.sampling import set_tasks
 
-th.set_num_threads(1)
 pytestmark = pytest.mark.slow
 
 

@@ -21,9 +21,6 @@ from sb3_meta.common.wrappers import VecExploreRewardMask, VecTrialWrapper
 from sb3_meta.rl2.evaluation import draw_held_out_tasks
 
 TINY = dict(lstm_hidden_size=8, net_arch=[8])
-# As the other training tests: two shared cores, where torch's default threads stall these tiny models. Not
-# restored: raising the count again in one process breaks batched linalg.solve with torch 2.13 (see test_zoo).
-th.set_num_threads(1)
 
 
 def collect_one_rollout(model: RL2) -> None:

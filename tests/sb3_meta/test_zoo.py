@@ -12,12 +12,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
-import torch as th
 import yaml
 from stable_baselines3.common.env_util import make_vec_env
 
 pytest.importorskip("rl_zoo3")
-th.set_num_threads(1)  # as the other training tests; the zoo runs here are tiny and two cores are shared
 
 from sb3_meta import MAML  # noqa: E402
 from sb3_meta.common.schedules import LinearSchedule  # noqa: E402
@@ -37,8 +35,8 @@ TINY["rl2"] = TINY["erl2"] = [*TINY["rl2"], "policy_kwargs:dict(lstm_hidden_size
 
 
 def run(monkeypatch: pytest.MonkeyPatch, command: Any, argv: list[str]) -> None:
-    # The launcher hands sys.argv to rl-zoo3: restore it after. No --num-threads in-process: with torch 2.13 on
-    # CPU, set_num_threads(1) then (2) in one process breaks batched torch.linalg.solve (MKL DLASWP error).
+    # The launcher hands sys.argv to rl-zoo3: restore it after. No --num-threads in-process: the suite keeps
+    # torch at one thread (tests/conftest.py).
     monkeypatch.setattr(sys, "argv", list(sys.argv))
     command(argv)
 

@@ -10,10 +10,8 @@ import sys
 from pathlib import Path
 
 import pytest
-import torch as th
 
 pytest.importorskip("rl_zoo3")
-th.set_num_threads(1)  # as the other training tests; the zoo runs here are tiny and two cores are shared
 optuna = pytest.importorskip("optuna")
 
 from sb3_meta import RL2  # noqa: E402
