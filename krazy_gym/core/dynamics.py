@@ -83,22 +83,24 @@ class Layout:
         consumed, and the key only switches between the two halves of the table.
         """
         cells = self.board.size
+        interior = self.geometry.cell_to_padded
+        # Both halves at once: flat index key * cells + cell into the stacked [without key, with key] boards.
+        blocking = np.stack([(self.board == WALL) | (self.board == LOCK), self.board == WALL]).reshape(-1)
+        ice = np.tile(self.board == ICE, 2)
+        half = (np.arange(2) * cells)[:, None, None]
+        here = np.broadcast_to(half + interior[None, :, None], (2, len(interior), 4)).copy()
+        count = np.zeros(here.shape, dtype=np.int8)
+        active = np.ones(here.shape, dtype=bool)
+        while active.any():
+            target = here + self.offsets
+            go = active & ~blocking.take(target)
+            here = np.where(go, target, here)
+            count += go
+            active = go & ice.take(here)
         landing = np.repeat(np.arange(cells)[None, :, None], 4, axis=2).repeat(2, axis=0)
         entered = np.zeros((2, cells, 4), dtype=np.int8)
-        interior = self.geometry.cell_to_padded
-        for has_key in (0, 1):
-            blocking = (self.board == WALL) | ((self.board == LOCK) & (has_key == 0))
-            here = np.repeat(interior[:, None], 4, axis=1)
-            count = np.zeros(here.shape, dtype=np.int8)
-            active = np.ones(here.shape, dtype=bool)
-            while active.any():
-                target = here + self.offsets
-                go = active & ~blocking[target]
-                here = np.where(go, target, here)
-                count += go
-                active = go & (self.board[here] == ICE)
-            landing[has_key, interior] = here
-            entered[has_key, interior] = count
+        landing[:, interior] = here - half
+        entered[:, interior] = count
         return landing, entered
 
 
