@@ -8,14 +8,14 @@ from functools import lru_cache
 
 import numpy as np
 
-from krazy_gym.core.task import check_moves
+from krazy_gym.core.task import FrozenKeyed, check_moves
 from krazy_gym.core.tiles import IDENTITY_MOVES
 
 MIN_PATH, MAX_PATH = 5, 40
 
 
 @dataclass(frozen=True, eq=False)
-class MazeTask:
+class MazeTask(FrozenKeyed):
     """One maze: ``walls`` (square bool array, the outer ring all wall), ``start``, ``goal`` and the moves.
 
     Immutable, picklable, equal when it describes the same maze and rules.
@@ -42,20 +42,6 @@ class MazeTask:
         object.__setattr__(self, "moves", check_moves(self.moves))
         key = walls.tobytes() + np.array(start + goal + sum(self.moves, ()), np.int8).tobytes()
         object.__setattr__(self, "_key", key)
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, MazeTask) and self._key == other._key
-
-    def __hash__(self) -> int:
-        return hash(self._key)
-
-    def __getstate__(self) -> dict:
-        return {"walls": np.array(self.walls), "start": self.start, "goal": self.goal, "moves": self.moves}
-
-    def __setstate__(self, state: dict) -> None:
-        for name, value in state.items():
-            object.__setattr__(self, name, value)
-        self.__post_init__()
 
     @property
     def size(self) -> int:

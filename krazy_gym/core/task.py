@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import textwrap
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import cached_property
 
 import numpy as np
@@ -42,8 +42,29 @@ def check_moves(moves: Iterable[Sequence[int]]) -> tuple[Move, ...]:
     return values
 
 
+class FrozenKeyed:
+    """Equality, hashing and pickling by ``_key``, the bytes a frozen dataclass task computes of its contents;
+    unpickling re-runs ``__post_init__``'s checks."""
+
+    _key: bytes
+
+    def __eq__(self, other: object) -> bool:
+        return type(other) is type(self) and self._key == other._key
+
+    def __hash__(self) -> int:
+        return hash(self._key)
+
+    def __getstate__(self) -> dict:
+        return {item.name: getattr(self, item.name) for item in fields(self) if item.init}  # type: ignore[arg-type]
+
+    def __setstate__(self, state: dict) -> None:
+        for name, value in state.items():
+            object.__setattr__(self, name, value)
+        self.__post_init__()  # type: ignore[attr-defined]
+
+
 @dataclass(frozen=True, eq=False)
-class KrazyTask:
+class KrazyTask(FrozenKeyed):
     """One Krazy World task: the board at reset, the start cell, the palette and the dynamics.
 
     :param board: square ``int8`` array of tile codes (:class:`~krazy_gym.Tile`), as at the start of an episode
@@ -99,25 +120,6 @@ class KrazyTask:
     def _make_key(self) -> bytes:
         numbers = np.array((self.size, *self.start, *self.palette, *sum(self.moves, ())), np.int16)
         return self.board.tobytes() + numbers.tobytes()
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, KrazyTask) and self._key == other._key
-
-    def __hash__(self) -> int:
-        return hash(self._key)
-
-    def __getstate__(self) -> dict:
-        return {
-            "board": np.array(self.board),
-            "start": self.start,
-            "palette": self.palette,
-            "moves": self.moves,
-        }
-
-    def __setstate__(self, state: dict) -> None:
-        for name, value in state.items():
-            object.__setattr__(self, name, value)
-        self.__post_init__()
 
     @property
     def size(self) -> int:

@@ -11,6 +11,7 @@ from gymnasium import spaces
 from krazy_gym.core.maze import MazeTask, generate_maze
 from krazy_gym.core.observe import paint
 from krazy_gym.core.tiles import Tile
+from krazy_gym.envs.base import TaskEnv
 
 MAZE_DYNAMICS = ("identity", "permute")
 RENDER_TILE_PIXELS = 12
@@ -20,7 +21,7 @@ def maze_obs_dim(size: int) -> int:
     return 9 + size * size
 
 
-class KrazyMazeEnv(gym.Env):
+class KrazyMazeEnv(TaskEnv):
     """Krazy Maze: a ``size`` x ``size`` perfect maze (outer wall included) drawn per task from the task seed.
 
     The agent starts on a free cell and must reach the goal, 5 to 40 steps away along the maze. Moving into a
@@ -43,6 +44,8 @@ class KrazyMazeEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
+    task_class = MazeTask
+    task_noun = "maze"
 
     def __init__(
         self,
@@ -71,40 +74,17 @@ class KrazyMazeEnv(gym.Env):
         self.window = np.array([dr * size + dc for dr in (-1, 0, 1) for dc in (-1, 0, 1)])
         if task_seed is not None:
             self._np_random, self._np_random_seed = gym.utils.seeding.np_random(task_seed)
-        self._fixed_task: MazeTask | None = None
-        self._task: MazeTask | None = None
 
-    def sample_tasks(self, n: int) -> list[MazeTask]:
-        """Draw ``n`` mazes from the env's seeded task stream."""
-        return [generate_maze(self.size, self.np_random, self.dynamics == "permute") for _ in range(int(n))]
+    def draw_task(self) -> MazeTask:
+        return generate_maze(self.size, self.np_random, self.dynamics == "permute")
 
-    def set_task(self, task: MazeTask | None) -> None:
-        """Fix the maze of every following reset (``None`` unfixes)."""
-        self._fixed_task = None if task is None else self.check_task(task)
-
-    def get_task(self) -> MazeTask | None:
-        return self._fixed_task if self._fixed_task is not None else self._task
-
-    def check_task(self, task: Any) -> MazeTask:
-        if not isinstance(task, MazeTask):
-            raise ValueError(f"expected a MazeTask, got {type(task).__name__}")
-        if task.size != self.size:
-            raise ValueError(
-                f"the maze is {task.size}x{task.size} but this env's is {self.size}x{self.size}; "
-                f"make the env with size={task.size} or draw mazes from this env"
-            )
-        return task
-
-    def next_task(self) -> MazeTask:
-        task = self._fixed_task if self._fixed_task is not None else self.sample_tasks(1)[0]
-        self._task = task
-        return task
+    def next_task(self, options: dict[str, Any] | None = None) -> MazeTask:
+        self._task = self._next_task(options)
+        return self._task
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        if options and options.get("task") is not None:
-            self.set_task(options["task"])
-        task = self.next_task()
+        task = self.next_task(options)
         self._walls = task.walls.reshape(-1)
         self._offsets = [dr * self.size + dc for dr, dc in task.moves]
         self._goal = task.goal[0] * self.size + task.goal[1]

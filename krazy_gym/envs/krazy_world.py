@@ -21,12 +21,13 @@ from krazy_gym.core.observe import (
 )
 from krazy_gym.core.task import KrazyTask
 from krazy_gym.core.tiles import CONSUMABLE, TILE_CHARS, Tile
+from krazy_gym.envs.base import TaskEnv
 
 OBS_MODES = ("local", "global", "image")
 RENDER_TILE_PIXELS = 24
 
 
-class KrazyWorldEnv(gym.Env):
+class KrazyWorldEnv(TaskEnv):
     """Krazy World (Stadie, Yang et al., Appendix A): a grid of nine tile types whose layout, colours (palette)
     and controls (dynamics) are re-drawn for every task, so an agent must identify the system to score.
 
@@ -71,6 +72,8 @@ class KrazyWorldEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
+    task_class = KrazyTask
+    task_noun = "task's board"
 
     def __init__(
         self,
@@ -138,8 +141,6 @@ class KrazyWorldEnv(gym.Env):
             self.observation_space = spaces.Box(0.0, 1.0, (dim,), dtype=np.float32)
         if task_seed is not None:
             self._np_random, self._np_random_seed = gym.utils.seeding.np_random(task_seed)
-        self._fixed_task: KrazyTask | None = None
-        self._task: KrazyTask | None = None
         self._layout: Layout | None = None
         if task is not None:
             self.set_task(task)
@@ -151,32 +152,12 @@ class KrazyWorldEnv(gym.Env):
             raise ValueError(f"this env cannot draw tasks: {self._config_error}") from self._config_error
         return self._config
 
-    # --- the task-distribution protocol -------------------------------------------------------------------
-    def sample_tasks(self, n: int) -> list[KrazyTask]:
-        """Draw ``n`` tasks from the env's seeded task stream."""
-        return [generate_task(self.config, self.np_random) for _ in range(int(n))]
+    def draw_task(self) -> KrazyTask:
+        return generate_task(self.config, self.np_random)
 
-    def set_task(self, task: KrazyTask | None) -> None:
-        """Fix the task of every following reset (``None`` unfixes: each reset then draws a new task)."""
-        self._fixed_task = None if task is None else self.check_task(task)
-
-    def get_task(self) -> KrazyTask | None:
-        """The fixed task, else the current episode's (``None`` before the first reset)."""
-        return self._fixed_task if self._fixed_task is not None else self._task
-
-    def check_task(self, task: Any) -> KrazyTask:
-        if not isinstance(task, KrazyTask):
-            raise ValueError(f"expected a KrazyTask, got {type(task).__name__}")
-        if task.size != self.size:
-            raise ValueError(
-                f"the task's board is {task.size}x{task.size} but this env's is {self.size}x{self.size}; "
-                f"make the env with size={task.size} or draw tasks from this env"
-            )
-        return task
-
-    def next_task(self) -> tuple[KrazyTask, Layout]:
+    def next_task(self, options: dict[str, Any] | None = None) -> tuple[KrazyTask, Layout]:
         """The task (and its compiled layout) of the next episode: the fixed one, else a new draw."""
-        task = self._fixed_task if self._fixed_task is not None else generate_task(self.config, self.np_random)
+        task = self._next_task(options)
         if self._layout is None or task is not self._task:
             self._layout = compile_task(task)
         self._task = task
@@ -185,9 +166,7 @@ class KrazyWorldEnv(gym.Env):
     # --- Gymnasium API ---------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        if options and options.get("task") is not None:
-            self.set_task(options["task"])
-        _, layout = self.next_task()
+        _, layout = self.next_task(options)
         self._board = layout.board.tolist()
         self._partner = layout.partner.tolist()
         self._codes = layout.palette[layout.board]
