@@ -139,7 +139,7 @@ BUDGETS: dict[str, Budget] = {
         seeds=(0, 1),
         maml=_MAML_PAPER,
         rl2=_RL2_PAPER,
-        description="the paper's protocol at 1/16 of its length (1.6 M env steps a run), 2 seeds; about an hour",
+        description="the paper's protocol at 1/16 of its length (1.6 M env steps a run), 2 seeds (30-60 min)",
     ),
     "full": Budget(
         name="full",
@@ -148,6 +148,6 @@ BUDGETS: dict[str, Budget] = {
         seeds=(0, 1, 2, 3, 4),
         maml=_MAML_PAPER,
         rl2=_RL2_PAPER,
-        description="the paper's scale, 25 M env steps per run, 5 seeds (days on 2 cores: see the README)",
+        description="the paper's scale, 25 M env steps per run, 5 seeds (about 19 h with --workers 2 on 2 cores)",
     ),
 }

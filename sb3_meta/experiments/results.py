@@ -60,7 +60,10 @@ def atomic_write(path: Path, write: Callable[[Any], None], binary: bool = False)
     """Write ``path`` through ``write(file)`` into a temporary file of the same folder, then ``os.replace``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    umask = os.umask(0)
+    os.umask(umask)
     try:
+        os.chmod(temporary, 0o666 & ~umask)  # mkstemp makes it private; give it a normal file's mode
         with os.fdopen(handle, "wb") if binary else os.fdopen(handle, "w", newline="") as file:
             write(file)
             file.flush()
