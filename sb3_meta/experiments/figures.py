@@ -98,7 +98,8 @@ def learning_curves(rows: Sequence[Row], random: dict[str, Row], path: Path, sho
                 style = {"color": COLORS.get(algo), "linestyle": ":"}
                 _band(axis, x, mean, std, label=f"{LABELS.get(algo, algo)} before adaptation", **style)
         _random_line(axis, random.get(env, {}).get("return_mean"))
-        axis.set(title=env, xlabel="total env steps (pre- and post-update)", ylabel="return after adaptation")
+        ylabel = "return on the held-out tasks" if show_before else "return after adaptation"
+        axis.set(title=env, xlabel="total env steps (pre- and post-update)", ylabel=ylabel)
         axis.legend(fontsize=8)
     return _finish(figure, path)
 
