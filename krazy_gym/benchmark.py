@@ -49,7 +49,8 @@ def vec_env(venv: VecEnv) -> Measure:
     n_actions = int(venv.action_space.n)  # type: ignore[attr-defined]
 
     def run(steps: int) -> float:
-        batches = rng.integers(0, n_actions, (max(1, steps // venv.num_envs), venv.num_envs))
+        # At least 100 batched steps per round, so that a round of a wide env is not a handful of calls.
+        batches = rng.integers(0, n_actions, (max(100, steps // venv.num_envs), venv.num_envs))
         start = time.perf_counter()
         for actions in batches:
             venv.step(actions)

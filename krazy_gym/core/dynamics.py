@@ -27,14 +27,25 @@ from krazy_gym.core.tiles import N_TILES, Tile
 NORMAL, WALL, GOAL, ICE, DEATH, LOCK, KEY, TELEPORTER, ENERGY = (int(tile) for tile in Tile)
 NO_TILE = -1  # "final" tile of a step whose move was blocked
 TILE_BIT = np.left_shift(1, np.arange(N_TILES, dtype=np.int64))
+#: Indexed by final tile + 1 (so that NO_TILE reads entry 0): does the step consume the tile it ends on?
+CONSUMED = np.zeros(N_TILES + 1, dtype=bool)
+CONSUMED[[GOAL + 1, KEY + 1, ENERGY + 1]] = True
 
 
-@cache
+_ROW_STARTS: dict[int, np.ndarray] = {}
+
+
 def row_starts(n: int, stride: int) -> np.ndarray:
-    """``[0, stride, 2 * stride, ...]`` (``n`` entries): where each env's row starts in a flattened batch."""
-    starts = np.arange(n, dtype=np.int64) * stride
-    starts.flags.writeable = False
-    return starts
+    """``[0, stride, 2 * stride, ...]`` (``n`` entries): where each env's row starts in a flattened batch.
+
+    A read-only view of one array per stride, grown as needed (batches of every size share it).
+    """
+    starts = _ROW_STARTS.get(stride)
+    if starts is None or len(starts) < n:
+        starts = np.arange(max(n, 1024), dtype=np.int64) * stride
+        starts.flags.writeable = False
+        _ROW_STARTS[stride] = starts
+    return starts[:n]
 
 
 @dataclass(frozen=True)
@@ -205,7 +216,7 @@ def step_many(
     moved = count > 0
     here = base + target
     tile = flat_board.take(here)
-    final = np.where(moved, tile, NO_TILE).astype(np.int8)
+    final = np.where(moved, tile, np.int8(NO_TILE))
     visited = np.where(moved, TILE_BIT.take(tile), 0) | np.where(count > 1, TILE_BIT[ICE], 0)
     if entered is not None:
         for index in np.flatnonzero(moved).tolist():
@@ -216,7 +227,7 @@ def step_many(
     has_key |= got_key
     got_energy = final == ENERGY
     energy[got_energy] += energy_replenish
-    consumed = np.flatnonzero((final == GOAL) | got_key | got_energy)
+    consumed = np.flatnonzero(CONSUMED.take(final + 1))
     flat_board[here.take(consumed)] = NORMAL
     pos[:] = target
     teleported = np.flatnonzero(final == TELEPORTER)

@@ -7,7 +7,6 @@ so that a palette permutation changes what the agent sees and nothing else.
 from __future__ import annotations
 
 import math
-from functools import cache
 
 import numpy as np
 
@@ -31,12 +30,18 @@ def image_tile_pixels(size: int) -> int:
     return math.ceil(MIN_IMAGE_SIZE / size)
 
 
-@cache
+_ONE_HOT_OFFSETS: dict[tuple[int, int], np.ndarray] = {}
+
+
 def _one_hot_offsets(n: int, dim: int, width: int) -> np.ndarray:
-    """Flat offsets of each row's ``width`` one-hot groups of :data:`N_TILES` in an ``[n, dim]`` array."""
-    offsets = (np.arange(n) * dim)[:, None] + np.arange(width) * N_TILES
-    offsets.flags.writeable = False
-    return offsets
+    """Flat offsets of each row's ``width`` one-hot groups of :data:`N_TILES` in an ``[n, dim]`` array
+    (a view of one array per ``(dim, width)``, grown as needed)."""
+    offsets = _ONE_HOT_OFFSETS.get((dim, width))
+    if offsets is None or len(offsets) < n:
+        offsets = row_starts(max(n, 1024), dim)[:, None] + np.arange(width) * N_TILES
+        offsets.flags.writeable = False
+        _ONE_HOT_OFFSETS[dim, width] = offsets
+    return offsets[:n]
 
 
 def _position_key_energy(
