@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from itertools import repeat
 from typing import Any
 
 import gymnasium as gym
@@ -24,6 +25,8 @@ from krazy_gym.core.tiles import Tile
 from krazy_gym.envs.krazy_maze import KrazyMazeEnv
 from krazy_gym.envs.krazy_world import KrazyWorldEnv
 from krazy_gym.registration import ENV_TABLE
+
+_NO_INFO: dict[str, Any] = {}
 
 
 class TaskVecEnv(VecEnv):
@@ -104,19 +107,18 @@ class TaskVecEnv(VecEnv):
         self._actions = actions
 
     def step_wait(self) -> VecEnvStepReturn:
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        infos: list[dict[str, Any]] = list(map(dict.copy, repeat(_NO_INFO, self.num_envs)))  # fresh empty dicts
         rewards, terminated = self._advance(self._actions, infos if self.step_info else None)
         self._steps += 1
         self._episode_return += rewards
         truncated = ~terminated & (self._steps >= self.max_episode_steps)
         dones = terminated | truncated
-        obs = self._observe()
         finished = np.flatnonzero(dones)
         if len(finished):
             elapsed = round(time.time() - self._start_time, 6)
             records = zip(
                 finished.tolist(),
-                obs[finished],
+                self._observe(finished),  # before the auto-reset: the terminal observations
                 truncated[finished].tolist(),
                 self._episode_return[finished].tolist(),
                 self._steps[finished].tolist(),
@@ -136,7 +138,7 @@ class TaskVecEnv(VecEnv):
                 else:
                     infos[index] = final
             self._begin(finished)
-            obs[finished] = self._observe(finished)
+        obs = self._observe()
         return obs, np.asarray(rewards, dtype=np.float32), dones, infos
 
     def close(self) -> None:
@@ -182,13 +184,15 @@ class KrazyWorldVecEnv(TaskVecEnv):
         self.geometry: Geometry | None = None
         n = self.num_envs
         self._layouts: list[Layout | None] = [None] * n
-        self._pos = np.zeros(n, dtype=np.int64)
+        # The integer state in one array, so that a reset restores it in one operation; rows: position, energy,
+        # goals collected, tile types visited (bits). `_initial` holds each row's value at an episode's start.
+        self._state = np.zeros((4, n), dtype=np.int64)
+        self._initial = np.zeros((4, n), dtype=np.int64)
+        self._initial[1] = self.energy_budget
+        self._initial[3] = 1 << int(Tile.NORMAL)  # the start tile counts as entered
+        self._pos, self._energy, self._goals, self._visited = self._state
         self._has_key = np.zeros(n, dtype=bool)
-        self._energy = np.zeros(n, dtype=np.int64)
-        self._goals = np.zeros(n, dtype=np.int64)
-        self._visited = np.zeros(n, dtype=np.int64)
         self._present = np.zeros(n, dtype=np.int64)
-        self._start = np.zeros(n, dtype=np.int64)
         self._normal_code = np.zeros(n, dtype=np.int8)
         self._fixed_loaded = np.zeros(n, dtype=bool)
 
@@ -224,16 +228,13 @@ class KrazyWorldVecEnv(TaskVecEnv):
             landing, entered = layout.moves
             self._landing[index] = landing.reshape(-1)
             self._entered[index] = entered.reshape(-1)
-            self._start[index] = layout.start
+            self._initial[0, index] = layout.start
             self._present[index] = layout.present_types
             self._normal_code[index] = layout.palette[Tile.NORMAL]
         self._board[indices] = self._init_board[indices]
         self._codes[indices] = self._init_codes[indices]
-        self._pos[indices] = self._start[indices]
+        self._state[:, indices] = self._initial[:, indices]
         self._has_key[indices] = False
-        self._energy[indices] = self.energy_budget
-        self._goals[indices] = 0
-        self._visited[indices] = 1 << int(Tile.NORMAL)
 
     def _advance(self, actions: np.ndarray, infos: list[dict[str, Any]] | None) -> tuple[np.ndarray, np.ndarray]:
         entered: list[list[int]] | None = [[] for _ in range(self.num_envs)] if infos is not None else None
