@@ -5,7 +5,6 @@ from __future__ import annotations
 import textwrap
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, fields
-from functools import cached_property
 
 import numpy as np
 
@@ -124,12 +123,6 @@ class KrazyTask(FrozenKeyed):
     @property
     def size(self) -> int:
         return int(self.board.shape[0])
-
-    @cached_property
-    def teleporter_pairs(self) -> tuple[tuple[tuple[int, int], tuple[int, int]], ...]:
-        """The teleporter cells, paired in reading order."""
-        cells = [divmod(cell, self.size) for cell in np.flatnonzero(self.board == Tile.TELEPORTER).tolist()]
-        return tuple((cells[i], cells[i + 1]) for i in range(0, len(cells), 2))
 
     @classmethod
     def from_ascii(
