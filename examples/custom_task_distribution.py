@@ -24,7 +24,8 @@ class HiddenGoalGridEnv(gym.Env):
         self.action_space = spaces.Discrete(4)
         self.goal: tuple[int, int] | None = None
 
-    # The task-distribution protocol: draw tasks from the env's seeded generator; fix the next episodes' task.
+    # The task-distribution protocol: draw tasks from the env's seeded generator; fix the task of the following
+    # episodes. This set_task takes effect at once; the library only changes tasks at resets, so that is fine.
     def sample_tasks(self, n: int) -> list[tuple[int, int]]:
         cells = self.np_random.integers(0, self.size * self.size - 1, size=n)  # every cell but the centre
         cells = cells + (cells >= self.size * self.size // 2)

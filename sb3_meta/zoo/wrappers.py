@@ -10,7 +10,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
-from sb3_meta.common.wrappers import VecTrialWrapper
+from sb3_meta.common.wrappers import SubEnvTasks, VecTrialWrapper
 
 
 def trial_vec_env(venv: VecEnv, episodes_per_trial: int = 5) -> VecEnv:
@@ -29,9 +29,11 @@ def trial_vec_env(venv: VecEnv, episodes_per_trial: int = 5) -> VecEnv:
 class TaskPerEpisode(VecEnvWrapper):
     """Every episode of every sub-env on its own task, drawn from that sub-env's task stream, and known.
 
-    ``tasks[i]`` is the task of sub-env ``i``'s current episode. The task of the next episode is drawn and set
-    (``set_task``) as soon as an episode starts, so that the ``VecEnv``'s auto-reset starts it. Used by the
-    launcher's ``enjoy`` for the MAML family, which adapts to each episode's task before acting.
+    ``tasks[i]`` is the task of sub-env ``i``'s current episode. The task of the next episode is drawn and
+    requested as soon as an episode starts, so that the ``VecEnv``'s auto-reset starts it; an episode never
+    changes task, whatever the timing of the env's ``set_task`` (see
+    :class:`~sb3_meta.common.wrappers.SubEnvTasks`). Used by the launcher's ``enjoy`` for the MAML family,
+    which adapts to each episode's task before acting.
 
     :param venv: a ``VecEnv`` of envs of the task-distribution protocol
     """
@@ -40,24 +42,29 @@ class TaskPerEpisode(VecEnvWrapper):
         super().__init__(venv)
         self.tasks: list[Any] = [None] * self.num_envs
         self._next_tasks: list[Any] = [None] * self.num_envs
+        self.sub_env_tasks = SubEnvTasks(venv, type(self).__name__)
 
     def _draw(self, index: int) -> Any:
-        task = self.venv.env_method("sample_tasks", 1, indices=[index])[0][0]
-        self.venv.env_method("set_task", task, indices=[index])
-        return task
+        return self.venv.env_method("sample_tasks", 1, indices=[index])[0][0]
 
     def reset(self) -> VecEnvObs:
         self.venv.reset()  # applies pending seeds, so that the tasks come from the seeded streams
         self.tasks = [self._draw(index) for index in range(self.num_envs)]
+        for index, task in enumerate(self.tasks):
+            self.sub_env_tasks.set_before_reset(index, task)
         observations = self.venv.reset()
         self._next_tasks = [self._draw(index) for index in range(self.num_envs)]
+        for index, task in enumerate(self._next_tasks):
+            self.sub_env_tasks.request(index, task)
         return observations
 
     def step_wait(self) -> VecEnvStepReturn:
         observations, rewards, dones, infos = self.venv.step_wait()
         for index in map(int, np.flatnonzero(dones)):
             self.tasks[index] = self._next_tasks[index]
+            self.sub_env_tasks.restart(index, observations)
             self._next_tasks[index] = self._draw(index)
+            self.sub_env_tasks.request(index, self._next_tasks[index])
         return observations, rewards, dones, infos
 
 

@@ -16,6 +16,7 @@ from sb3_meta import TrialWrapper
 from sb3_meta.common.envs.bandit import HiddenArmBanditEnv
 from sb3_meta.common.envs.scripted import ScriptedTaskEnv
 from sb3_meta.common.wrappers import VecExploreRewardMask, VecTrialWrapper
+from tests.sb3_meta.test_task_timing import ImmediateTaskEnv
 
 COMPARED_INFO_KEYS = (
     "trial_episode",
@@ -208,6 +209,7 @@ def _assert_equal_obs(a: Any, b: Any) -> None:
         lambda: ScriptedTaskEnv(episode_length=2, reward_table=[[0.5, -1.0], [2.0, 0.25]]),
         lambda: HiddenArmBanditEnv(best_arm_probability=0.6, other_arm_probability=0.2, pulls_per_episode=2),
         DictScriptedEnv,
+        ImmediateTaskEnv,
     ],
 )
 def test_vec_trial_wrapper_matches_dummy_vec_env(make_env: Callable[[], gym.Env], episodes_per_trial: int) -> None:
@@ -222,11 +224,16 @@ def test_vec_trial_wrapper_matches_dummy_vec_env(make_env: Callable[[], gym.Env]
     assert _assert_same_steps(reference, batched, 40, 3, seed=1) > 3
 
 
-def test_vec_trial_wrapper_matches_dummy_vec_env_on_krazy_world() -> None:
+@pytest.mark.parametrize("inner", ["batched", "dummy"])
+def test_vec_trial_wrapper_matches_dummy_vec_env_on_krazy_world(inner: str) -> None:
+    # Krazy World defers set_task itself: the TaskAtReset layer a DummyVecEnv gets changes none of its numbers.
     krazy_gym = pytest.importorskip("krazy_gym")
     reference = DummyVecEnv([lambda: TrialWrapper(gym.make("KrazyWorld-v0"), 3) for _ in range(4)])
     reference.seed(7)
-    batched = VecTrialWrapper(krazy_gym.make_vec_env("KrazyWorld-v0", n_envs=4, seed=7, step_info=True), 3)
+    if inner == "batched":
+        batched = VecTrialWrapper(krazy_gym.make_vec_env("KrazyWorld-v0", n_envs=4, seed=7, step_info=True), 3)
+    else:
+        batched = VecTrialWrapper(DummyVecEnv([lambda: gym.make("KrazyWorld-v0")] * 4), 3)
     batched.seed(7)
     assert _assert_same_steps(reference, batched, 600, 4, seed=0) > 20
 

@@ -23,6 +23,39 @@ def check_episodes_per_trial(episodes_per_trial: int) -> None:
         )
 
 
+class TaskAtReset(gym.Wrapper):
+    """Makes ``set_task`` take effect at the env's next ``reset()``, whatever the env's own timing.
+
+    ``set_task(task)`` called on this wrapper (directly, through ``get_wrapper_attr`` or through a ``VecEnv``'s
+    ``env_method``) only records the task; the next ``reset()`` passes it to the env's own ``set_task`` just
+    before resetting it. An env that applies ``set_task`` at once thus keeps its current episode's task, and
+    an env that already defers it behaves exactly as without the wrapper (provided its ``set_task`` only
+    records the task: the call happens later, that is all). Several requests before one reset: the last one
+    counts. ``sample_tasks`` and everything else reach the env unchanged; ``env.unwrapped.set_task`` bypasses
+    the wrapper. :class:`~sb3_meta.common.wrappers.VecTrialWrapper` puts it around the sub-envs of a
+    ``DummyVecEnv`` itself; wrap the envs of a ``SubprocVecEnv`` (inside the worker's env factory) to avoid its
+    extra reset per trial.
+
+    :param env: an env of the task-distribution protocol
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        check_task_protocol(env)
+        super().__init__(env)
+        self._pending_task: Any = None
+        self._has_pending_task = False
+
+    def set_task(self, task: Any) -> None:
+        """Record ``task`` for the next ``reset()``."""
+        self._pending_task, self._has_pending_task = task, True
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        if self._has_pending_task:
+            task, self._pending_task, self._has_pending_task = self._pending_task, None, False
+            self.env.get_wrapper_attr("set_task")(task)
+        return self.env.reset(seed=seed, options=options)
+
+
 class TrialWrapper(gym.Wrapper):
     """One episode of this env is one RL² trial (Duan et al., 2016; Stadie, Yang et al., 2018, Sec. 3, E-RL²).
 
@@ -43,8 +76,10 @@ class TrialWrapper(gym.Wrapper):
     ``Monitor`` inside) is dropped, so that SB3 logs trials only. The inner info of the step is kept; the
     info of the inner resets is not.
 
-    The next trial's task is drawn when the last inner episode of a trial starts, which lets
-    :class:`~sb3_meta.common.wrappers.VecTrialWrapper` (which must set it before the inner auto-reset)
+    The wrapper calls the env's ``set_task`` only immediately before an inner ``reset()`` that starts a trial,
+    so a trial never mixes tasks, whether the env applies ``set_task`` at once or at its next reset. The next
+    trial's task is drawn when the last inner episode of a trial starts, which lets
+    :class:`~sb3_meta.common.wrappers.VecTrialWrapper` (which must request it before the inner auto-reset)
     draw the same tasks in the same order. A ``reset(seed=...)`` first resets the inner env with that seed
     (which seeds its task stream), then draws the trial's task.
 

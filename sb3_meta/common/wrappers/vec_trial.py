@@ -7,13 +7,95 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.env_util import is_wrapped
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from sb3_meta.common.env_util import check_vec_env_task_protocol, make_task_vec_env
-from sb3_meta.common.wrappers.trial import TASK_OPTION, TrialWrapper, check_episodes_per_trial
+from sb3_meta.common.wrappers.trial import TASK_OPTION, TaskAtReset, TrialWrapper, check_episodes_per_trial
 from sb3_meta.common.wrappers.trial_inputs import TrialInputs, batch_of_one, unbatch
+
+
+def _is_krazy_gym_vec_env(venv: VecEnv) -> bool:
+    try:
+        from krazy_gym.vec_env import TaskVecEnv
+    except ImportError:
+        return False
+    return isinstance(venv, TaskVecEnv)
+
+
+def _put_observation(observations: VecEnvObs, index: int, observation: Any) -> None:
+    if isinstance(observations, dict):
+        for key, value in observations.items():
+            value[index] = observation[key]
+    elif isinstance(observations, tuple):
+        for value, part in zip(observations, observation, strict=True):
+            value[index] = part
+    else:
+        observations[index] = observation
+
+
+class SubEnvTasks:
+    """Starts the next episode of each sub-env of a ``VecEnv`` on a requested task, whatever the timing of its
+    ``set_task`` (at once or at the next reset): the layer under the trial wrappers and ``TaskPerEpisode``.
+
+    :meth:`request` asks for the task of a sub-env's next episode while its current one runs. A sub-env that
+    holds the request until its next reset gets it through ``env_method("set_task", ...)`` at once, so that the
+    ``VecEnv``'s auto-reset starts the new task: the sub-envs of krazy_gym's batched envs (they defer
+    ``set_task``), sub-envs wrapped in :class:`~sb3_meta.common.wrappers.TaskAtReset`, and the sub-envs of a
+    ``DummyVecEnv``, which this puts in a ``TaskAtReset`` in place. Any other sub-env (a ``SubprocVecEnv``'s,
+    say) keeps the request here; :meth:`restart`, called after the step that ended its episode, then sets the
+    task and resets that sub-env once more (``env_method("reset", ...)``), whose observation replaces the
+    auto-reset's. That needs the ``VecEnv`` itself, not a wrapper that changes observations.
+
+    :param venv: a ``VecEnv`` of envs of the task-distribution protocol
+    :param owner: the name of the wrapper using it, for error messages
+    """
+
+    def __init__(self, venv: VecEnv, owner: str) -> None:
+        self.venv = venv
+        base = venv.unwrapped
+        n = venv.num_envs
+        if _is_krazy_gym_vec_env(base):
+            self.held = np.ones(n, dtype=bool)
+        elif isinstance(base, DummyVecEnv):
+            for index, env in enumerate(base.envs):
+                if not is_wrapped(env, TaskAtReset):
+                    base.envs[index] = TaskAtReset(env)
+            self.held = np.ones(n, dtype=bool)
+        else:
+            self.held = np.asarray(venv.env_is_wrapped(TaskAtReset), dtype=bool)
+        if not self.held.all() and isinstance(venv, VecEnvWrapper):
+            raise ValueError(
+                f"{owner} needs sub-envs whose task changes only at a reset: wrap each sub-env in "
+                "sb3_meta.common.wrappers.TaskAtReset (inside its env factory), or put the VecEnvWrapper "
+                f"{type(venv).__name__} outside {owner}"
+            )
+        self._pending: list[Any] = [None] * n
+        self._has_pending = np.zeros(n, dtype=bool)
+
+    def set_before_reset(self, index: int, task: Any) -> None:
+        """Set the task of sub-env ``index`` now: the caller resets the ``VecEnv`` next."""
+        self._pending[index], self._has_pending[index] = None, False
+        self.venv.env_method("set_task", task, indices=[index])
+
+    def request(self, index: int, task: Any) -> None:
+        """Ask for ``task`` in the episode of sub-env ``index`` that follows its current one."""
+        if self.held[index]:
+            self.venv.env_method("set_task", task, indices=[index])
+        else:
+            self._pending[index], self._has_pending[index] = task, True
+
+    def restart(self, index: int, observations: VecEnvObs) -> None:
+        """After a step that ended an episode of sub-env ``index``: start the requested task if it is not
+        started yet, writing the new first observation into ``observations``."""
+        if not self._has_pending[index]:
+            return
+        task, self._pending[index], self._has_pending[index] = self._pending[index], None, False
+        self.venv.env_method("set_task", task, indices=[index])
+        observation, _ = self.venv.env_method("reset", indices=[index])[0]
+        _put_observation(observations, index, observation)
 
 
 class VecTrialWrapper(VecEnvWrapper):
@@ -22,10 +104,13 @@ class VecTrialWrapper(VecEnvWrapper):
     Made for natively batched envs such as ``krazy_gym.make_vec_env``, whose sub-envs cannot be wrapped one
     by one. It returns exactly what a ``DummyVecEnv`` of ``TrialWrapper`` envs returns (observations,
     rewards, dones and the info keys documented there), given sub-envs seeded alike: the inner auto-reset
-    starts the next inner episode, and the next trial's task is set with ``env_method("set_task", ...)``
-    when a trial's last inner episode starts, so that the inner auto-reset at the trial's end already
-    starts the new task. ``set_options([{"task": task}, ...])`` fixes the tasks of the trials that the
-    next ``reset()`` starts.
+    starts the next inner episode, and the next trial's task is requested when a trial's last inner episode
+    starts, so that the inner auto-reset at the trial's end already starts the new task. A trial never mixes
+    tasks, whether the sub-envs apply ``set_task`` at once or at their next reset: see :class:`SubEnvTasks`
+    (the sub-envs of a ``DummyVecEnv`` are put in a :class:`~sb3_meta.common.wrappers.TaskAtReset` in place;
+    those of a ``SubprocVecEnv`` not so wrapped are reset once more at each trial's start, which may draw
+    from their random streams and then departs from ``TrialWrapper``'s numbers). ``set_options([{"task":
+    task}, ...])`` fixes the tasks of the trials that the next ``reset()`` starts.
 
     :param venv: a ``VecEnv`` whose sub-envs follow the task-distribution protocol, with SB3's auto-reset
         (``terminal_observation`` and ``TimeLimit.truncated`` in ``info``)
@@ -49,6 +134,7 @@ class VecTrialWrapper(VecEnvWrapper):
         self._inner_options: list[dict[str, Any]] = [{} for _ in range(n)]
         self._seeded = False
         self._actions: np.ndarray | None = None
+        self.sub_env_tasks = SubEnvTasks(venv, type(self).__name__)
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         self._seeded = True
@@ -71,13 +157,10 @@ class VecTrialWrapper(VecEnvWrapper):
     def _sample_task(self, index: int) -> Any:
         return self.venv.env_method("sample_tasks", 1, indices=[index])[0][0]
 
-    def _set_task(self, index: int, task: Any) -> None:
-        self.venv.env_method("set_task", task, indices=[index])
-
     def _draw_next_task(self, index: int) -> None:
         self._next_tasks[index] = self._sample_task(index)
         self._has_next_task[index] = True
-        self._set_task(index, self._next_tasks[index])
+        self.sub_env_tasks.request(index, self._next_tasks[index])
 
     def reset(self) -> VecEnvObs:
         if self._seeded:
@@ -89,7 +172,7 @@ class VecTrialWrapper(VecEnvWrapper):
             has_task, task = self._trial_tasks[i]
             if not has_task:
                 task = self._next_tasks[i] if self._has_next_task[i] else self._sample_task(i)
-            self._set_task(i, task)
+            self.sub_env_tasks.set_before_reset(i, task)
             self.tasks[i] = task
         self._has_next_task[:] = False
         self._trial_tasks = [(False, None)] * self.num_envs
@@ -141,6 +224,7 @@ class VecTrialWrapper(VecEnvWrapper):
                 self._episode_index[i] = 0
                 self.tasks[i] = self._next_tasks[i]
                 self._has_next_task[i] = False
+                self.sub_env_tasks.restart(i, observations)
             if self._episode_index[i] == self.episodes_per_trial - 1:
                 self._draw_next_task(i)
         # At a trial's start the previous action, reward and boundary flag are zeros.
