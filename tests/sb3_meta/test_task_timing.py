@@ -275,3 +275,13 @@ def test_task_at_reset_holds_the_task_until_the_next_reset() -> None:
 def test_a_vec_env_wrapper_between_unheld_sub_envs_and_the_trial_wrapper_is_refused() -> None:
     with pytest.raises(ValueError, match="TaskAtReset"):
         VecTrialWrapper(VecMonitor(immediate_subproc(1)), 2)
+
+
+def test_a_vec_env_that_cannot_reset_one_sub_env_is_told_to_use_task_at_reset() -> None:
+    from sb3_meta.common.envs.maml_tasks import TwoArmedBanditVecEnv
+
+    venv = VecTrialWrapper(TwoArmedBanditVecEnv(2), 1)
+    venv.reset()
+    with pytest.raises(TypeError, match="TaskAtReset"):
+        for _ in range(100):
+            venv.step(np.zeros(2, dtype=np.int64))

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 from stable_baselines3.common.env_checker import check_env
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from sb3_meta import TrialWrapper
 from sb3_meta.common.envs.bandit import HiddenArmBanditEnv
@@ -256,3 +256,27 @@ def test_explore_reward_mask() -> None:
         bare = VecExploreRewardMask(DummyVecEnv([ScriptedTaskEnv]), 1)
         bare.reset()
         bare.step(np.zeros(1, dtype=np.int64))
+
+
+class ImmediateDictEnv(DictScriptedEnv):
+    """DictScriptedEnv whose set_task takes effect at once."""
+
+    def set_task(self, task: int) -> None:
+        super().set_task(task)
+        self._task = int(task)
+
+
+@pytest.mark.parametrize("make_env", [ImmediateTaskEnv, ImmediateDictEnv])
+def test_vec_trial_wrapper_on_subproc_vec_env_matches_dummy_vec_env(make_env: Callable[[], gym.Env]) -> None:
+    # Sub-envs out of reach of a TaskAtReset: each trial's first reset is redone on the new task. The scripted
+    # envs draw nothing at reset, so the numbers are still TrialWrapper's.
+    reference = DummyVecEnv([lambda: TrialWrapper(make_env(), 3) for _ in range(2)])
+    subproc = VecTrialWrapper(SubprocVecEnv([make_env] * 2, start_method="fork"), 3)
+    assert not subproc.sub_env_tasks.held.any()
+    reference.seed(5)
+    subproc.seed(5)
+    assert _assert_same_steps(reference, subproc, 60, 3, seed=2) > 6
+    for venv in (reference, subproc):
+        venv.set_options([{"task": 4}, {"task": 9}])
+    assert _assert_same_steps(reference, subproc, 30, 3, seed=3) > 2
+    subproc.close()

@@ -94,7 +94,14 @@ class SubEnvTasks:
             return
         task, self._pending[index], self._has_pending[index] = self._pending[index], None, False
         self.venv.env_method("set_task", task, indices=[index])
-        observation, _ = self.venv.env_method("reset", indices=[index])[0]
+        try:
+            observation, _ = self.venv.env_method("reset", indices=[index])[0]
+        except AttributeError as error:
+            raise TypeError(
+                f"{type(self.venv).__name__} cannot reset one sub-env (env_method('reset')), which a task change "
+                "needs when its set_task timing is unknown: wrap each sub-env in "
+                "sb3_meta.common.wrappers.TaskAtReset"
+            ) from error
         _put_observation(observations, index, observation)
 
 
