@@ -1,7 +1,7 @@
 # E-MAML of Stadie, Yang et al. (2018), for `python -m sb3_meta.zoo train --algo emaml`.
 # "paper": the value of Appendix B / C (shared/design/algorithms.md); "tuned": chosen by runs on Krazy World
 # (see the MAML class docstring); "ours": not given by the paper, chosen here.
-# Every value as in maml.yml except exploration_weight. n_envs is derived: n_tasks * envs_per_task sub-envs.
+# Every value as in maml.yml except exploration_weight and meta_steps. n_envs is derived: n_tasks * envs_per_task sub-envs.
 # eval_freq is the algorithm's own evaluation, off under the zoo: the zoo's --eval-freq / --eval-episodes
 # evaluate on held-out tasks (sb3_meta/zoo/README.md).
 
@@ -18,7 +18,7 @@ KrazyWorld-v0: &krazy_world
   first_order: false           # paper: second order
   meta_algo: ppo               # paper: PPO meta-update
   learning_rate: !!float 1e-3  # paper: beta = 1e-3 (Adam)
-  meta_steps: 5                # tuned (paper: 1-20)
+  meta_steps: 1                # paper: 1 in its experiments; E-MAML's term is not importance-weighted
   clip_range: 0.2              # paper
   ent_coef: !!float 1e-3       # paper
   vf_coef: 0.0                 # paper: value baseline disabled

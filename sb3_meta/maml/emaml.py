@@ -2,31 +2,272 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, ClassVar
 
+import torch as th
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.type_aliases import Schedule
+
+from sb3_meta.common.functional import (
+    dice_exploration_surrogates,
+    leave_one_out_mean,
+    lvc_correction,
+    pre_update_trajectories,
+    signal_to_noise,
+    task_exploration_surrogates,
+    twin_values,
+)
 from sb3_meta.maml.maml import MAML
+from sb3_meta.maml.meta_gradient import MetaTerms
+from sb3_meta.maml.objective import MetaBatch, TaskBatch
+
+EXPLORATION_ESTIMATORS = ("score", "lvc", "dice")
+EXPLORATION_BASELINES = ("other_tasks", "same_task")
+#: the named exploration weights
+PAPER_WEIGHT = "paper"
 
 
 class EMAML(MAML):
     """E-MAML, Section 3 of Stadie, Yang et al., "Some Considerations on Learning to Explore via
-    Meta-Reinforcement Learning" (2018). It differentiates the post-update objective through the sampling
+    Meta-Reinforcement Learning" (2018). It differentiates the post-update objective J(θ) through the sampling
     distribution of the pre-update batches as well, adding the right term of Eq. 4 to MAML's left one:
 
         ∇J ≈ [MAML term] + λ · (R̂_post − b) · Σ_{τ̄ ∈ D_pre} Σ_t ∇θ log π_θ(ā_t | s̄_t)
 
-    R̂_post is the task's post-update return (detached; per step, matching the per-step mean of the outer
-    loss), b the mean of the *other* tasks' R̂_post (independent of this task's pre-update samples, so the
-    estimator stays unbiased), and the sum runs over the whole pre-update batch of every inner step, its
-    log-probabilities taken under the θ_k(θ) that sampled it. With λ = 1 and VPG inner and outer losses the
-    estimate is unbiased for ∇J (checked against the exact gradient in the test suite).
+    R̂_post is the task's post-update reward per step (detached; the outer surrogate is a mean over steps, so
+    this keeps the two terms in their relative weight), b a baseline independent of this task's pre-update
+    samples, and the sum runs over the *whole* pre-update batch of every inner step, its log-probabilities
+    taken under the θ_k(θ) that sampled it. With λ = 1, the ``"score"`` or ``"dice"`` estimator and VPG inner
+    and outer losses the estimate is unbiased for ∇J (checked against the exact gradient by enumeration in
+    ``tests/sb3_meta/test_exact_gradient.py``).
 
-    Every parameter is MAML's (see :class:`~sb3_meta.MAML`) except:
+    λ's scale. λ = 1 multiplies the sum of log-probabilities over the T pre-update trajectories of a task; the
+    paper's Eq. 4 pairs each pre-update trajectory with a post-update return and *averages* over them, which is
+    λ = 1/T here (``exploration_weight="paper"``; T ≈ 60 on KrazyWorld-v0 with 500 steps a task). Measured on
+    KrazyWorld-v0 at λ = 1 the term's gradient is several times the MAML term's and its signal-to-noise ratio
+    over the meta-batch is about 0 (``train/exploration_grad_ratio``, ``train/exploration_snr``).
 
-    :param exploration_weight: λ, the weight of the exploration term (1: the unbiased E-MAML gradient; 0: MAML)
+    Default λ: ``"paper"`` (1/T), from the sweep ``python -m sb3_meta.maml.lambda_sweep`` (KrazyWorld-v0,
+    see ``sb3_meta/maml/README.md`` for the command and its numbers): SWEEP_SUMMARY
+
+    Every parameter not listed here is MAML's (:class:`~sb3_meta.MAML`, same defaults).
+
+    :param exploration_weight: λ, a number (1: the unbiased E-MAML gradient; 0: MAML's estimator) or
+        ``"paper"``: λ = 1/T, T the mean number of pre-update trajectories per task in the meta-batch (an
+        episode cut by the batch's end counts as one), re-computed every meta-iteration and logged as
+        ``train/exploration_weight``
+    :param exploration_estimator: how the term is estimated.
+
+        - ``"score"``: the score-function term above.
+        - ``"dice"``: the meta-objective written as DiCE (Foerster et al. 2018) with Mao et al.'s (2019)
+          baseline, 𝕄(λ log P_θ(D)) (R̂_post + S − ⊥S) + (1 − 𝕄(λ log P_θ(D))) b, S the MAML surrogate. Its
+          gradient equals ``"score"``'s on the same samples (same target: ∇J at λ = 1); it differs in the
+          derivatives of higher order, which the meta-update does not use.
+        - ``"lvc"``: ProMP's low-variance curvature estimator (Rothfuss et al. 2019): the inner VPG surrogate
+          mean log π · Â becomes mean r · Â, r = π_θ / ⊥π_θ (λ scales the added curvature). The inner step is
+          unchanged; its Jacobian gains α λ mean ∇log π ∇log π^T Â. Its estimate is unbiased for
+          G_LVC = E_D[(∂U_LVC/∂θ)^T ∇J_post(U(θ, D))], not for ∇J: it keeps the within-step products of the
+          score term and drops those across steps. When the pre-update samples are independent steps
+          (horizon 1) and the advantages do not depend on the batch (no normalisation or fitted baseline),
+          λ = 1 gives ∇J − G_LVC = O(α²) where MAML's ∇J − G_MAML = O(α) (both tested by enumeration); in
+          an MDP the dropped cross-step terms bias it at first order. The R̂_post baseline is unused. Needs
+          ``inner_algo="vpg"`` (PPO's inner ratio already has this curvature) and second order.
+    :param exploration_baseline: b, both independent of the task's own pre-update batch, so unbiased.
+
+        - ``"other_tasks"``: the leave-one-out mean of the other tasks' R̂_post in the meta-batch (other
+          tasks' samples are independent of this one's).
+        - ``"same_task"``: an independent pre-/post-update pair on the *same* task: the meta-batch holds
+          ``n_tasks / 2`` tasks twice each (independent samples, same θ), and b is the twin's R̂_post. Given
+          the task, the twin's samples are independent of this batch, so E[b ∇log P_θ(D) | task] = 0; b
+          removes the spread of R̂_post between tasks (how hard a board is) from the term's weight. Needs an
+          even ``n_tasks``; the MAML term then sees ``n_tasks / 2`` distinct tasks.
     """
 
     _allows_exploration: ClassVar[bool] = True
 
-    def __init__(self, *args: Any, exploration_weight: float = 1.0, **kwargs: Any) -> None:
-        kwargs["exploration_weight"] = exploration_weight
-        super().__init__(*args, **kwargs)
+    def __init__(
+        self,
+        policy: str | type[ActorCriticPolicy],
+        env: Any,
+        n_tasks: int = 32,
+        n_steps_per_task: int = 500,
+        envs_per_task: int = 4,
+        inner_algo: str = "vpg",
+        inner_lr: float = 0.5,
+        inner_steps: int = 1,
+        learn_inner_lr: bool = False,
+        first_order: bool = False,
+        simple_sampling: bool = False,
+        meta_algo: str = "ppo",
+        learning_rate: float | Schedule = 1e-3,
+        meta_steps: int = 1,
+        clip_range: float = 0.2,
+        ent_coef: float = 1e-3,
+        vf_coef: float = 0.5,
+        gamma: float = 0.99,
+        gae_lambda: float = 0.997,
+        baseline: str = "linear",
+        normalize_advantage: bool = True,
+        max_grad_norm: float | None = 1.0,
+        inner_max_grad_norm: float | None = None,
+        exploration_weight: float | str = PAPER_WEIGHT,
+        exploration_estimator: str = "score",
+        exploration_baseline: str = "other_tasks",
+        eval_freq: int = 100_000,
+        n_eval_tasks: int = 64,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        self.exploration_estimator = exploration_estimator
+        self.exploration_baseline = exploration_baseline
+        super().__init__(
+            policy,
+            env,
+            n_tasks=n_tasks,
+            n_steps_per_task=n_steps_per_task,
+            envs_per_task=envs_per_task,
+            inner_algo=inner_algo,
+            inner_lr=inner_lr,
+            inner_steps=inner_steps,
+            learn_inner_lr=learn_inner_lr,
+            first_order=first_order,
+            simple_sampling=simple_sampling,
+            meta_algo=meta_algo,
+            learning_rate=learning_rate,
+            meta_steps=meta_steps,
+            clip_range=clip_range,
+            ent_coef=ent_coef,
+            vf_coef=vf_coef,
+            gamma=gamma,
+            gae_lambda=gae_lambda,
+            baseline=baseline,
+            normalize_advantage=normalize_advantage,
+            max_grad_norm=max_grad_norm,
+            inner_max_grad_norm=inner_max_grad_norm,
+            exploration_weight=exploration_weight,  # type: ignore[arg-type]
+            eval_freq=eval_freq,
+            n_eval_tasks=n_eval_tasks,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
+        )
+
+    def _check_hyperparameters(self, learning_rate: float | Schedule) -> None:
+        weight = self.exploration_weight
+        if isinstance(weight, str):
+            if weight != PAPER_WEIGHT:
+                raise ValueError(
+                    f"Unknown exploration_weight {weight!r}: give a number or {PAPER_WEIGHT!r} (λ = 1/T, the paper's "
+                    "Eq. 4 weighting)"
+                )
+        elif not isinstance(weight, int | float) or not math.isfinite(weight):
+            raise ValueError(f"exploration_weight must be a finite number or {PAPER_WEIGHT!r}, got {weight!r}")
+        super()._check_hyperparameters(learning_rate)
+        for name, value, choices in (
+            ("exploration_estimator", self.exploration_estimator, EXPLORATION_ESTIMATORS),
+            ("exploration_baseline", self.exploration_baseline, EXPLORATION_BASELINES),
+        ):
+            if value not in choices:
+                raise ValueError(f"Unknown {name} {value!r}: choose one of {', '.join(map(repr, choices))}")
+        if weight != 0 and self.meta_steps > 1:
+            raise ValueError(
+                f"meta_steps={self.meta_steps} with exploration_weight={weight!r}: the exploration term is not "
+                "importance-weighted, so it is only valid at the θ that sampled the pre-update batches (the first "
+                "meta epoch); set meta_steps=1 (the paper's experiments) or exploration_weight=0"
+            )
+        if self.exploration_estimator == "lvc":
+            if self.inner_algo != "vpg":
+                raise ValueError(
+                    "exploration_estimator='lvc' replaces the inner VPG surrogate; inner_algo='ppo' already "
+                    "differentiates the ratio π/π_old (LVC's curvature): set inner_algo='vpg' or use 'score'/'dice'"
+                )
+            if self.first_order:
+                raise ValueError(
+                    "exploration_estimator='lvc' acts through the Jacobian of the inner step, which first_order=True "
+                    "drops: set first_order=False or use exploration_estimator='score'"
+                )
+        if self.exploration_baseline == "same_task" and self.n_tasks % 2:
+            raise ValueError(
+                f"exploration_baseline='same_task' runs every task twice: n_tasks must be even, got {self.n_tasks}"
+            )
+
+    # ------------------------------------------------------------------------------- the hooks of MAML
+
+    def _sample_training_tasks(self) -> list[Any]:
+        tasks = super()._sample_training_tasks()
+        if self.exploration_baseline != "same_task":
+            return tasks
+        return [task for task in tasks[: self.n_tasks // 2] for _ in range(2)]  # twins: [a, a, b, b, ...]
+
+    def _exploration_weight_of(self, data: MetaBatch) -> float:
+        if self.exploration_weight == PAPER_WEIGHT:
+            rollout = data.pre_update[0].rollout
+            return 1.0 / pre_update_trajectories(rollout.dones, rollout.n_tasks).mean().item()
+        return float(self.exploration_weight)
+
+    def _inner_surrogate(self, log_probs: th.Tensor, batch: TaskBatch, exploration_weight: float) -> th.Tensor:
+        surrogate = super()._inner_surrogate(log_probs, batch, exploration_weight)
+        if self.exploration_estimator == "lvc" and exploration_weight != 0:
+            surrogate = surrogate + exploration_weight * lvc_correction(log_probs, batch.advantages)
+        return surrogate
+
+    def _exploration_term(self, terms: MetaTerms, diagnostics: bool) -> tuple[th.Tensor, dict[str, float]]:
+        weight = terms.exploration_weight
+        logs = {"exploration_weight": weight}
+        rollout = terms.data.pre_update[0].rollout
+        logs["pre_update_trajectories"] = pre_update_trajectories(rollout.dones, rollout.n_tasks).mean().item()
+        if weight == 0:
+            return th.zeros_like(terms.maml_surrogates), logs
+        returns = terms.data.post_update.rollout.reward_per_step()
+        same_task = self.exploration_baseline == "same_task"
+        baselines = twin_values(returns) if same_task else leave_one_out_mean(returns)
+        # the size of the term's per-task weight |R̂_post − b| (the term's value averages out across tasks)
+        logs["exploration_weight_abs"] = (returns - baselines).abs().mean().item()
+        score = task_exploration_surrogates(terms.pre_update_log_probs, returns, baselines)
+        if self.exploration_estimator == "score":
+            term = weight * score
+        elif self.exploration_estimator == "dice":
+            term = dice_exploration_surrogates(
+                terms.pre_update_log_probs, returns, baselines, terms.maml_surrogates, weight
+            )
+        else:  # "lvc": the term is in the inner step's curvature, nothing to add here
+            term = th.zeros_like(terms.maml_surrogates)
+        if self.exploration_estimator != "lvc":
+            logs["exploration_term"] = (weight * score).mean().item()
+        if diagnostics:
+            logs.update(self._term_statistics(terms, weight * score))
+        return term, logs
+
+    def _term_statistics(self, terms: MetaTerms, weighted_score: th.Tensor) -> dict[str, float]:
+        """Per-task gradient contributions of the two terms (the gradient in task i's copy of θ), their norm
+        ratio and signal-to-noise ratios over the meta-batch."""
+        start = list(terms.start.values())
+
+        def per_task(objective: th.Tensor) -> th.Tensor:
+            grads = th.autograd.grad(objective, start, retain_graph=True, allow_unused=True, materialize_grads=True)
+            return th.cat([g.reshape(g.shape[0], -1) for g in grads], dim=1).detach()
+
+        maml = per_task(terms.maml_surrogates.sum())
+        if self.exploration_estimator == "lvc":  # the term is the difference the added curvature makes
+            params, *_ = self._adapted_chain(terms.start, terms.shared, terms.data, 0.0)
+            plain, _, _ = self._post_update_surrogate(params, terms.shared, terms.data.post_update)
+            plain_grads = per_task(plain.sum())
+            exploration, maml = maml - plain_grads, plain_grads
+        else:  # "dice" has the same gradient as "score"
+            exploration = per_task(weighted_score.sum())
+        maml_norm = maml.mean(0).norm().item()
+        return {
+            "exploration_grad_ratio": exploration.mean(0).norm().item() / max(maml_norm, 1e-12),
+            "exploration_snr": signal_to_noise(exploration),
+            "maml_term_snr": signal_to_noise(maml),
+        }

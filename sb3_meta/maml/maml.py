@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Any, ClassVar, TypeVar
 
@@ -223,8 +222,6 @@ class MAML(MetaGradientMixin, BaseAlgorithm):
                 positive(name, value)
         if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.gae_lambda <= 1.0):
             raise ValueError(f"gamma and gae_lambda must lie in [0, 1], got {self.gamma}, {self.gae_lambda}")
-        if not math.isfinite(self.exploration_weight):
-            raise ValueError(f"exploration_weight must be finite, got {self.exploration_weight}")
         if self.exploration_weight != 0 and not self._allows_exploration:
             raise ValueError("MAML has no exploration term: use EMAML(exploration_weight=...) for λ != 0")
         if self.eval_freq < 0:

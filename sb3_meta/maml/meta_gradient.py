@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -15,15 +16,29 @@ from sb3_meta.common.functional import (
     ActionDistribution,
     Parameters,
     PolicyOutputs,
-    exploration_surrogate,
     inner_sgd_step,
-    leave_one_out_mean,
     stack_for_tasks,
     task_batched_outputs,
 )
 from sb3_meta.maml.meta_env import MetaEnvMixin
 from sb3_meta.maml.objective import AdvantageEstimator, MetaBatch, TaskBatch, policy_gradient_surrogate
 from sb3_meta.maml.sampling import StepHook, TaskSampler
+
+
+@dataclass
+class MetaTerms:
+    """What the meta-objective has computed when it asks for the exploration term."""
+
+    data: MetaBatch
+    #: λ of this meta-batch
+    exploration_weight: float
+    #: θ stacked per task, ``[n_tasks, *shape]``: the gradient in these is each task's contribution
+    start: Parameters
+    shared: Parameters
+    #: log π_{θ_k(θ)}(ā) ``[n_tasks, batch]`` of every pre-update batch, under the θ_k that sampled it
+    pre_update_log_probs: list[th.Tensor]
+    #: the MAML term's per-task surrogate ``[n_tasks]``
+    maml_surrogates: th.Tensor
 
 
 class MetaGradientMixin(MetaEnvMixin):
@@ -43,7 +58,6 @@ class MetaGradientMixin(MetaEnvMixin):
     clip_range: float
     ent_coef: float
     vf_coef: float
-    exploration_weight: float
     _adapted_names: list[str]
     _outputs: PolicyOutputs
     _distribution: ActionDistribution
@@ -62,56 +76,91 @@ class MetaGradientMixin(MetaEnvMixin):
         return adapted, {name: p for name, p in named.items() if name not in adapted}
 
     def _inner_step(
-        self, params: Parameters, shared: Parameters, batch: TaskBatch, first_order: bool
+        self,
+        params: Parameters,
+        shared: Parameters,
+        batch: TaskBatch,
+        first_order: bool,
+        exploration_weight: float = 0.0,
     ) -> tuple[Parameters, dict[str, th.Tensor]]:
         """θ_{k+1} = θ_k + α ∇_θk surrogate_inner(θ_k; D_k), for every task at once."""
         outputs = task_batched_outputs(self._outputs, params, shared, batch.observations)
         log_probs = self._distribution.log_prob(outputs, batch.actions)
-        surrogate, _ = policy_gradient_surrogate(log_probs, batch, self.inner_algo, self.clip_range)
+        surrogate = self._inner_surrogate(log_probs, batch, exploration_weight)
         lrs = self.inner_lrs if self.inner_lrs is not None else self.inner_lr
         new_params, _ = inner_sgd_step(params, -surrogate, lrs, self.inner_max_grad_norm, first_order)
         return new_params, {"log_probs": log_probs, "loss": -surrogate.mean(), **outputs}
 
-    def _meta_objective(self, data: MetaBatch) -> tuple[th.Tensor, dict[str, float]]:
-        """The meta loss whose negative gradient in θ is the meta-gradient estimate."""
-        theta, shared = self._theta()
-        params = stack_for_tasks(theta, len(data.tasks))
-        start = time.perf_counter()
-        exploration_log_probs, value_errors, inner_losses = [], [], []
+    def _inner_surrogate(self, log_probs: th.Tensor, batch: TaskBatch, exploration_weight: float) -> th.Tensor:
+        """Per-task inner surrogate to maximise, ``[n_tasks]``; a hook (E-MAML's LVC estimator changes it)."""
+        return policy_gradient_surrogate(log_probs, batch, self.inner_algo, self.clip_range)[0]
+
+    def _adapted_chain(
+        self, start: Parameters, shared: Parameters, data: MetaBatch, exploration_weight: float
+    ) -> tuple[Parameters, list[th.Tensor], list[th.Tensor], list[float]]:
+        """The differentiable inner update from the per-task parameters ``start`` (a function of θ).
+
+        :return: θ′ per task; log π_{θ_k(θ)}(ā) of every pre-update batch under the θ_k that sampled it (still
+            functions of θ through θ_k); the critic's squared errors; the inner losses
+        """
+        params = start
+        log_probs, value_errors, inner_losses = [], [], []
         for k in range(self.inner_steps):
             batch = data.pre_update[0 if self.simple_sampling else k]
-            params, inner = self._inner_step(params, shared, batch, self.first_order)
+            params, inner = self._inner_step(params, shared, batch, self.first_order, exploration_weight)
             inner_losses.append(inner["loss"].item())
             if not self.simple_sampling or k == 0:
-                # log π_{θ_k(θ)}(ā) of the batch that θ_k sampled, still a function of θ through θ_k
-                exploration_log_probs.append(inner["log_probs"])
+                log_probs.append(inner["log_probs"])
             if "value" in inner:
                 value_errors.append((inner["value"] - batch.returns).pow(2).mean())
-        self._timings["inner_update"] += time.perf_counter() - start
-        post = data.post_update
+        return params, log_probs, value_errors, inner_losses
+
+    def _post_update_surrogate(
+        self, params: Parameters, shared: Parameters, post: TaskBatch
+    ) -> tuple[th.Tensor, dict[str, th.Tensor], th.Tensor]:
+        """The MAML term (Eq. 4, left) as a per-task surrogate ``[n_tasks]``: the policy gradient at
+        θ′ = U(θ, τ̄), differentiated through U; with the policy outputs and the clip fraction."""
         outputs = task_batched_outputs(self._outputs, params, shared, post.observations)
         log_probs = self._distribution.log_prob(outputs, post.actions)
-        # The MAML term (Eq. 4, left): the policy gradient at θ′ = U(θ, τ̄), differentiated through U.
         surrogate, clip_fraction = policy_gradient_surrogate(log_probs, post, self.meta_algo, self.clip_range)
+        return surrogate, outputs, clip_fraction
+
+    def _exploration_weight_of(self, data: MetaBatch) -> float:
+        """λ for this meta-batch; a hook (0 in MAML)."""
+        return 0.0
+
+    def _exploration_term(self, terms: MetaTerms, diagnostics: bool) -> tuple[th.Tensor, dict[str, float]]:
+        """What the exploration term adds to the per-task meta surrogate, ``[n_tasks]``, and its logs; a hook,
+        zero in MAML (:class:`~sb3_meta.EMAML` puts the right term of Eq. 4 here)."""
+        return th.zeros_like(terms.maml_surrogates), {}
+
+    def _meta_objective(self, data: MetaBatch, diagnostics: bool = True) -> tuple[th.Tensor, dict[str, float]]:
+        """The meta loss whose negative gradient in θ is the meta-gradient estimate.
+
+        :param diagnostics: also log the gradient statistics of the exploration term (E-MAML; costs backward
+            passes)
+        """
+        theta, shared = self._theta()
+        start = stack_for_tasks(theta, len(data.tasks))
+        weight = self._exploration_weight_of(data)
+        timer = time.perf_counter()
+        params, pre_log_probs, value_errors, inner_losses = self._adapted_chain(start, shared, data, weight)
+        self._timings["inner_update"] += time.perf_counter() - timer
+        post = data.post_update
+        surrogates, outputs, clip_fraction = self._post_update_surrogate(params, shared, post)
         entropy = self._distribution.entropy(outputs).mean()
-        loss = -surrogate.mean() - self.ent_coef * entropy
-        logs = {"meta_loss": -surrogate.mean().item(), "entropy": entropy.item(), "clip_fraction": clip_fraction.item()}
+        logs = {"meta_loss": -surrogates.mean().item(), "entropy": entropy.item()}
+        logs["clip_fraction"] = clip_fraction.item()
         logs["inner_loss"] = float(np.mean(inner_losses))
+        terms = MetaTerms(data, weight, start, shared, pre_log_probs, surrogates)
+        exploration, exploration_logs = self._exploration_term(terms, diagnostics)
+        logs.update(exploration_logs)
+        loss = -(surrogates + exploration).mean() - self.ent_coef * entropy
         if "value" in outputs:
             value_errors.append((outputs["value"] - post.returns).pow(2).mean())
             value_loss = th.stack(value_errors).mean()
             loss = loss + self.vf_coef * value_loss
             logs["value_loss"] = value_loss.item()
-        if self.exploration_weight != 0:
-            # The E-MAML term (Eq. 4, right): λ (R̂_post − b) Σ_{τ̄ ∈ D_pre} ∇θ log π_θ(τ̄). R̂_post is the task's
-            # post-update reward per step: the outer surrogate above is a mean over steps, so this keeps the
-            # two terms of Eq. 4 (whose MAML term is per trajectory) in their relative weight.
-            post_returns = post.rollout.reward_per_step()
-            exploration = exploration_surrogate(exploration_log_probs, post_returns)
-            loss = loss - self.exploration_weight * exploration
-            logs["exploration_term"] = self.exploration_weight * exploration.item()
-            # the size of the term's per-task weight |R̂_post − b| (its value above averages out across tasks)
-            logs["exploration_weight_abs"] = (post_returns - leave_one_out_mean(post_returns)).abs().mean().item()
         return loss, logs
 
     # ---------------------------------------------------------------------------------------- sampling
@@ -190,7 +239,7 @@ class MetaGradientMixin(MetaEnvMixin):
             self._require_env(), self._sample_training_tasks(), self.inner_steps, self._generator
         )
         assert data is not None
-        loss, _ = self._meta_objective(data)
+        loss, _ = self._meta_objective(data, diagnostics=False)
         params = list(self.policy.parameters())
         grads = th.autograd.grad(loss, params, allow_unused=True, materialize_grads=True)
         return -th.cat([g.reshape(-1) for g in grads]).detach()

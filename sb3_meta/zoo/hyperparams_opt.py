@@ -41,6 +41,8 @@ def convert_params(params: dict[str, Any]) -> dict[str, Any]:
             hyperparams[name] = 1.0 - hyperparams.pop(f"one_minus_{name}")
     if hyperparams.get("meta_algo") == "vpg":  # several meta steps need PPO's ratio (Appendix B)
         hyperparams["meta_steps"] = 1
+    if hyperparams.get("exploration_weight", 0) != 0:  # E-MAML's term is not importance-weighted across epochs
+        hyperparams["meta_steps"] = 1
     return hyperparams
 
 
@@ -65,7 +67,7 @@ def sample_emaml_params(
     """MAML's search space plus λ, the weight of the exploration term (1 gives the unbiased gradient)."""
     params = sample_maml_params(trial, n_actions, n_envs, additional_args)
     params["exploration_weight"] = trial.suggest_float("exploration_weight", 0.1, 10.0, log=True)
-    return params
+    return convert_params(params)
 
 
 def sample_rl2_params(

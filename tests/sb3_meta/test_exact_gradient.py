@@ -11,7 +11,11 @@ U). The mean of many ``estimate_meta_gradient()`` results must match:
 
 - EMAML: ∇J (unbiased);
 - MAML: the gradient of the deterministic-U objective (P_θ(D) held constant), measurably not ∇J;
-- first_order=True: the first-order gradient E_D[∇θ′ f(θ′)], measurably not the second-order one.
+- first_order=True: the first-order gradient E_D[∇θ′ f(θ′)], measurably not the second-order one;
+- EMAML with each exploration estimator and baseline against its own target: ``"score"`` and ``"dice"`` (either
+  baseline) ∇J; ``exploration_weight="paper"`` (λ = 1/T) the deterministic-U gradient plus 1/T of the gap;
+  ``"lvc"`` G_LVC = E_D[(∂U_LVC/∂θ)^T ∇J_post(U(θ, D))], whose distance to ∇J is O(α²) on these independent
+  pulls where MAML's is O(α).
 
 The same check must reject the known wrong estimators (mean instead of sum, a term weighted by an advantage
 centred on the task's own batch); they are run for real by swapping in the wrong surrogate.
@@ -26,10 +30,10 @@ import pytest
 import torch as th
 from torch.func import functional_call
 
-import sb3_meta.maml.meta_gradient as meta_gradient_module
+import sb3_meta.maml.emaml as emaml_module
 from sb3_meta import EMAML, MAML
 from sb3_meta.common.envs.maml_tasks import TwoArmedBanditVecEnv
-from sb3_meta.common.functional import exploration_surrogate, leave_one_out_mean
+from sb3_meta.common.functional import task_exploration_surrogates
 
 TASKS = ((1.0, 0.25), (0.0, 0.75))
 TASK_PROBS = (0.4, 0.6)
@@ -43,6 +47,8 @@ NONLINEAR = {"net_arch": {"pi": [4], "vf": []}}
 
 
 def make_model(cls: type[MAML], policy_kwargs: dict[str, Any], seed: int = 0, **kwargs: Any) -> MAML:
+    if cls is EMAML:
+        kwargs.setdefault("exploration_weight", 1.0)
     model = cls(
         "MlpPolicy",
         TwoArmedBanditVecEnv(N_TASKS * N_PRE, tasks=TASKS, task_probs=TASK_PROBS, observation=OBSERVATION),
@@ -81,11 +87,12 @@ class _Logits(th.nn.Module):
         return self.policy.get_distribution(obs).distribution.logits[0]
 
 
-def exact_gradient(model: MAML, mode: str) -> th.Tensor:
+def exact_gradient(model: MAML, mode: str, inner_lr: float = INNER_LR) -> th.Tensor:
     """∇ of J by enumeration, flat over ``model.policy.parameters()``.
 
-    :param mode: ``"exact"`` (∇J), ``"deterministic_u"`` (P_θ(D) held constant: MAML's target) or
-        ``"first_order"`` (P_θ(D) constant and U's Jacobian dropped)
+    :param mode: ``"exact"`` (∇J), ``"deterministic_u"`` (P_θ(D) held constant: MAML's target),
+        ``"first_order"`` (P_θ(D) constant and U's Jacobian dropped) or ``"lvc"`` (P_θ(D) constant, U's inner
+        surrogate mean π/⊥π · r: the same step, LVC's Jacobian)
     """
     module = _Logits(model.policy)
     params = {name: p.detach().clone().requires_grad_(True) for name, p in module.named_parameters()}
@@ -101,13 +108,16 @@ def exact_gradient(model: MAML, mode: str) -> th.Tensor:
         r = th.tensor(rewards)
         for batch in itertools.product(range(2), repeat=N_PRE):
             batch_prob = th.exp(sum(log_pi_theta[a] for a in batch))
-            inner = sum(log_pi_theta[a] * r[a] for a in batch) / N_PRE
+            if mode == "lvc":
+                inner = sum(th.exp(log_pi_theta[a] - log_pi_theta[a].detach()) * r[a] for a in batch) / N_PRE
+            else:
+                inner = sum(log_pi_theta[a] * r[a] for a in batch) / N_PRE
             grads = th.autograd.grad(
                 inner, [params[n] for n in names], create_graph=True, allow_unused=True, materialize_grads=True
             )
             if mode == "first_order":
                 grads = tuple(g.detach() for g in grads)
-            adapted = {n: params[n] + INNER_LR * g for n, g in zip(names, grads, strict=True)}
+            adapted = {n: params[n] + inner_lr * g for n, g in zip(names, grads, strict=True)}
             post_return = (th.softmax(log_pi(adapted), dim=-1) * r).sum()
             weight = batch_prob if mode == "exact" else batch_prob.detach()
             objective = objective + task_prob * weight * post_return
@@ -163,22 +173,20 @@ def test_maml_matches_the_deterministic_u_gradient_not_the_exact_one(linear_targ
     assert z_scores(samples, linear_targets["exact"], direction)[-1] > 8.0
 
 
-def _mean_instead_of_sum(log_probs: list[th.Tensor], post_returns: th.Tensor) -> th.Tensor:
-    weight = post_returns.detach() - leave_one_out_mean(post_returns.detach())
-    return (weight * sum(lp.mean(dim=1) for lp in log_probs)).mean()
+def _mean_instead_of_sum(log_probs: list[th.Tensor], post_returns: th.Tensor, baselines: th.Tensor) -> th.Tensor:
+    return task_exploration_surrogates(log_probs, post_returns, baselines) / N_PRE
 
 
-def _centred_on_own_batch(log_probs: list[th.Tensor], post_returns: th.Tensor) -> th.Tensor:
+def _centred_on_own_batch(log_probs: list[th.Tensor], post_returns: th.Tensor, baselines: th.Tensor) -> th.Tensor:
     # The task's return minus its own batch mean: a centred advantage, whose average is 0.
-    own_mean = post_returns.detach()
-    return exploration_surrogate(log_probs, post_returns - own_mean)
+    return task_exploration_surrogates(log_probs, post_returns, post_returns)
 
 
 @pytest.mark.parametrize("wrong_surrogate", [_mean_instead_of_sum, _centred_on_own_batch])
 def test_the_check_rejects_known_wrong_estimators(
     wrong_surrogate: Any, linear_targets: dict[str, th.Tensor], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(meta_gradient_module, "exploration_surrogate", wrong_surrogate)
+    monkeypatch.setattr(emaml_module, "task_exploration_surrogates", wrong_surrogate)
     samples = estimates(make_model(EMAML, LINEAR))
     assert z_scores(samples, linear_targets["exact"], [linear_targets["gap_direction"]])[-1] > 6.0
 
@@ -197,3 +205,54 @@ def test_first_order_changes_the_estimate_on_the_same_samples() -> None:
     second = make_model(EMAML, NONLINEAR, seed=3).estimate_meta_gradient()
     first = make_model(EMAML, NONLINEAR, seed=3, first_order=True).estimate_meta_gradient()
     assert (first - second).norm() > 0.05 * second.norm()
+
+
+@pytest.mark.parametrize(
+    "options", [{"exploration_estimator": "dice"}, {"exploration_baseline": "same_task"}], ids=["dice", "same_task"]
+)
+def test_emaml_options_match_the_exact_gradient(options: dict[str, str], linear_targets: dict[str, th.Tensor]) -> None:
+    samples = estimates(make_model(EMAML, LINEAR, **options))
+    exact = linear_targets["exact"]
+    assert z_scores(samples, exact, [linear_targets["gap_direction"], exact / exact.norm()]).max() < 4.0
+    assert z_scores(samples, linear_targets["deterministic_u"], [linear_targets["gap_direction"]])[-1] > 8.0
+
+
+def test_dice_has_the_score_gradient_on_the_same_samples() -> None:
+    score = make_model(EMAML, NONLINEAR, seed=5).estimate_meta_gradient()
+    dice = make_model(EMAML, NONLINEAR, seed=5, exploration_estimator="dice").estimate_meta_gradient()
+    assert score.norm() > 0 and th.allclose(dice, score, atol=1e-6, rtol=1e-5)
+
+
+def test_paper_weight_adds_one_over_t_of_the_term(linear_targets: dict[str, th.Tensor]) -> None:
+    # horizon 1: the T pre-update trajectories of a task are its N_PRE pulls, so λ = 1/N_PRE
+    model = make_model(EMAML, LINEAR, exploration_weight="paper")
+    exact, deterministic = linear_targets["exact"], linear_targets["deterministic_u"]
+    target = deterministic + (exact - deterministic) / N_PRE
+    samples = estimates(model)
+    direction = [linear_targets["gap_direction"]]
+    assert z_scores(samples, target, direction).max() < 4.0
+    assert z_scores(samples, exact, direction)[-1] > 8.0 and z_scores(samples, deterministic, direction)[-1] > 4.0
+
+
+def test_lvc_matches_its_own_target(linear_targets: dict[str, th.Tensor]) -> None:
+    model = make_model(EMAML, LINEAR, exploration_estimator="lvc")
+    target = exact_gradient(model, "lvc")
+    samples = estimates(model)
+    direction = [linear_targets["gap_direction"]]
+    assert z_scores(samples, target, direction).max() < 4.0
+    assert z_scores(samples, linear_targets["deterministic_u"], direction)[-1] > 8.0  # it is not MAML's
+
+
+def test_lvc_is_second_order_close_to_the_exact_gradient_where_maml_is_first_order() -> None:
+    # Independent pulls and batch-free advantages: ∇J − G_LVC = O(α²), ∇J − G_MAML = O(α) (enumerated, no noise).
+    model = make_model(EMAML, LINEAR)
+    lrs = (0.4, 0.2, 0.1)
+    exact = [exact_gradient(model, "exact", lr) for lr in lrs]
+    lvc_gaps = [(e - exact_gradient(model, "lvc", lr)).norm() for e, lr in zip(exact, lrs, strict=True)]
+    maml_gaps = [(e - exact_gradient(model, "deterministic_u", lr)).norm() for e, lr in zip(exact, lrs, strict=True)]
+    for (lvc_big, lvc_small), (maml_big, maml_small) in zip(
+        itertools.pairwise(lvc_gaps), itertools.pairwise(maml_gaps), strict=True
+    ):
+        assert 3.5 < lvc_big / lvc_small < 4.5  # halving α quarters the gap
+        assert 1.8 < maml_big / maml_small < 2.4  # halving α halves it
+    assert lvc_gaps[-1] < 0.05 * maml_gaps[-1]

@@ -17,6 +17,11 @@ ALGOS = [MAML, EMAML]
 TINY = {"n_tasks": 2, "n_steps_per_task": 8, "envs_per_task": 2, "eval_freq": 0, "meta_steps": 2}
 
 
+def tiny(algo: type[MAML]) -> dict[str, Any]:
+    """TINY for ``algo``: E-MAML's term is not importance-weighted, so EMAML needs ``meta_steps=1``."""
+    return {**TINY, "meta_steps": 1} if algo is EMAML else TINY
+
+
 def bandit() -> TwoArmedBanditEnv:
     return TwoArmedBanditEnv()
 
@@ -57,7 +62,7 @@ class RecordingCallback(BaseCallback):
 
 @pytest.mark.parametrize("algo", ALGOS)
 def test_learn_counts_every_env_step_and_calls_back(algo: type[MAML]) -> None:
-    model = algo("MlpPolicy", bandit, inner_steps=2, seed=0, **TINY)
+    model = algo("MlpPolicy", bandit, inner_steps=2, seed=0, **tiny(algo))
     callback = RecordingCallback()
     model.learn(100, callback=callback)
     per_iteration = 2 * 8 * 3  # two pre-update batches (inner_steps=2) and the post-update one
@@ -76,7 +81,7 @@ def test_simple_sampling_reuses_the_first_batch() -> None:
 
 @pytest.mark.parametrize("algo", ALGOS)
 def test_logs_the_meta_rl_quantities(algo: type[MAML]) -> None:
-    model = algo("MlpPolicy", bandit, learn_inner_lr=True, seed=0, **TINY)
+    model = algo("MlpPolicy", bandit, learn_inner_lr=True, seed=0, **tiny(algo))
     logger, writer = memory_logger()
     model.set_logger(logger)
     model.learn(64, log_interval=1)
@@ -98,7 +103,7 @@ def test_logs_the_meta_rl_quantities(algo: type[MAML]) -> None:
 
 
 def test_progress_bar_dump_logs_and_stopping_callbacks() -> None:
-    model = EMAML("MlpPolicy", bandit, seed=0, **TINY)
+    model = EMAML("MlpPolicy", bandit, seed=0, **tiny(EMAML))
     model.learn(64, callback=LogEveryNTimesteps(n_steps=16), progress_bar=True)
     assert model.num_timesteps == 64
 
@@ -124,7 +129,7 @@ def test_box_actions_dict_observations_and_every_option(algo: type[MAML]) -> Non
         normalize_advantage=False,
         gae_lambda=0.9,
         seed=0,
-        **TINY,
+        **tiny(algo),
     )
     value_before = model.policy.value_net.weight.detach().clone()
     lrs_before = model.inner_lrs.detach().clone()  # type: ignore[union-attr]
@@ -136,7 +141,7 @@ def test_box_actions_dict_observations_and_every_option(algo: type[MAML]) -> Non
 
 
 def test_estimate_meta_gradient_is_flat_and_does_not_step() -> None:
-    model = EMAML("MlpPolicy", bandit, baseline="none", seed=0, **TINY)
+    model = EMAML("MlpPolicy", bandit, baseline="none", seed=0, **tiny(EMAML))
     before = [p.detach().clone() for p in model.policy.parameters()]
     grad = model.estimate_meta_gradient()
     assert grad.shape == (sum(p.numel() for p in model.policy.parameters()),)
@@ -167,18 +172,18 @@ def test_learn_steps_along_the_estimator() -> None:
 def test_same_seed_same_training(algo: type[MAML]) -> None:
     params = []
     for _ in range(2):
-        model = algo("MlpPolicy", lambda: PointNavigationEnv(horizon=4), seed=7, **TINY)
+        model = algo("MlpPolicy", lambda: PointNavigationEnv(horizon=4), seed=7, **tiny(algo))
         model.learn(64)
         params.append(th.cat([p.detach().reshape(-1) for p in model.policy.parameters()]))
     assert th.equal(params[0], params[1])
-    other = algo("MlpPolicy", lambda: PointNavigationEnv(horizon=4), seed=8, **TINY)
+    other = algo("MlpPolicy", lambda: PointNavigationEnv(horizon=4), seed=8, **tiny(algo))
     other.learn(64)
     assert not th.equal(params[0], th.cat([p.detach().reshape(-1) for p in other.policy.parameters()]))
 
 
 @pytest.mark.parametrize("algo", ALGOS)
 def test_save_load_round_trip(algo: type[MAML], tmp_path: Any) -> None:
-    model = algo("MlpPolicy", bandit, learn_inner_lr=True, seed=0, **TINY)
+    model = algo("MlpPolicy", bandit, learn_inner_lr=True, seed=0, **tiny(algo))
     model.learn(64)
     path = tmp_path / "model.zip"
     model.save(path)
@@ -226,7 +231,7 @@ def test_evaluate_meta_policy_keeps_the_order_of_the_tasks() -> None:
 
 
 def test_eval_callback_logs_held_out_returns() -> None:
-    model = EMAML("MlpPolicy", bandit, seed=0, **{**TINY, "eval_freq": 32, "n_eval_tasks": 3})
+    model = EMAML("MlpPolicy", bandit, seed=0, **{**tiny(EMAML), "eval_freq": 32, "n_eval_tasks": 3})
     logger, writer = memory_logger()
     model.set_logger(logger)
     model.learn(64)
@@ -238,6 +243,6 @@ def test_eval_callback_logs_held_out_returns() -> None:
 
 def test_tensorboard_logging(tmp_path: Any) -> None:
     pytest.importorskip("tensorboard")
-    model = EMAML("MlpPolicy", bandit, tensorboard_log=str(tmp_path), seed=0, **TINY)
+    model = EMAML("MlpPolicy", bandit, tensorboard_log=str(tmp_path), seed=0, **tiny(EMAML))
     model.learn(32)
     assert list(tmp_path.glob("EMAML_1/events.out.tfevents.*"))

@@ -51,7 +51,7 @@ def test_bad_hyperparameters(algo: type[MAML], kwargs: dict[str, Any], message: 
 def test_maml_has_no_exploration_weight() -> None:
     with pytest.raises(ValueError, match="use EMAML"):
         MAML("MlpPolicy", bandit, exploration_weight=1.0, **TINY)
-    assert EMAML("MlpPolicy", bandit, **TINY).exploration_weight == 1.0
+    assert EMAML("MlpPolicy", bandit, **TINY).exploration_weight == "paper"
     assert MAML("MlpPolicy", bandit, **TINY).exploration_weight == 0.0
 
 
