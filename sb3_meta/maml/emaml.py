@@ -82,6 +82,10 @@ class EMAML(MAML):
           the task, the twin's samples are independent of this batch, so E[b ∇log P_θ(D) | task] = 0; b
           removes the spread of R̂_post between tasks (how hard a board is) from the term's weight. Needs an
           even ``n_tasks``; the MAML term then sees ``n_tasks / 2`` distinct tasks.
+    :param term_statistics_freq: log the term's gradient statistics (``train/exploration_grad_ratio``,
+        ``train/exploration_snr``, ``train/maml_term_snr``) every this many meta-iterations; 0: never. They
+        need per-task gradients of both terms: measured on KrazyWorld-v0 at 32 tasks, objective and backward
+        took 1.8× as long with them (``"lvc"``: 2.9×, a second inner update), about 20% of a meta-iteration
     """
 
     _allows_exploration: ClassVar[bool] = True
@@ -114,6 +118,7 @@ class EMAML(MAML):
         exploration_weight: float | str = PAPER_WEIGHT,
         exploration_estimator: str = "score",
         exploration_baseline: str = "other_tasks",
+        term_statistics_freq: int = 1,
         eval_freq: int = 100_000,
         n_eval_tasks: int = 64,
         stats_window_size: int = 100,
@@ -126,6 +131,7 @@ class EMAML(MAML):
     ) -> None:
         self.exploration_estimator = exploration_estimator
         self.exploration_baseline = exploration_baseline
+        self.term_statistics_freq = term_statistics_freq
         super().__init__(
             policy,
             env,
@@ -196,6 +202,11 @@ class EMAML(MAML):
                     "exploration_estimator='lvc' acts through the Jacobian of the inner step, which first_order=True "
                     "drops: set first_order=False or use exploration_estimator='score'"
                 )
+        if not isinstance(self.term_statistics_freq, int) or self.term_statistics_freq < 0:
+            raise ValueError(
+                f"term_statistics_freq must be an integer >= 0 (0 turns the statistics off), got "
+                f"{self.term_statistics_freq!r}"
+            )
         if self.exploration_baseline == "same_task" and self.n_tasks % 2:
             raise ValueError(
                 f"exploration_baseline='same_task' runs every task twice: n_tasks must be even, got {self.n_tasks}"
@@ -244,7 +255,8 @@ class EMAML(MAML):
             term = th.zeros_like(terms.maml_surrogates)
         if self.exploration_estimator != "lvc":
             logs["exploration_term"] = (weight * score).mean().item()
-        if diagnostics:
+        iteration = self._n_updates // self.meta_steps
+        if diagnostics and self.term_statistics_freq and iteration % self.term_statistics_freq == 0:
             logs.update(self._term_statistics(terms, weight * score))
         return term, logs
 

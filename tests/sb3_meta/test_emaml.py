@@ -42,6 +42,7 @@ def navigation() -> PointNavigationEnv:
         ({"exploration_estimator": "lvc", "inner_algo": "ppo"}, "set inner_algo='vpg'"),
         ({"exploration_estimator": "lvc", "first_order": True}, "set first_order=False"),
         ({"exploration_baseline": "same_task", "n_tasks": 3}, "n_tasks must be even, got 3"),
+        ({"term_statistics_freq": -1}, "term_statistics_freq must be an integer >= 0"),
     ],
 )
 def test_bad_exploration_options(kwargs: dict[str, Any], message: str) -> None:
@@ -128,3 +129,8 @@ def test_learn_logs_the_term_statistics(tmp_path: Path) -> None:
     for key in (*keys, "maml_term_snr", "exploration_term", "exploration_weight_abs"):
         assert row[f"train/{key}"] != "", key
     assert float(row["train/exploration_grad_ratio"]) > 0
+    quiet = EMAML("MlpPolicy", navigation, seed=0, term_statistics_freq=0, **TINY)
+    quiet.set_logger(configure(str(tmp_path / "quiet"), ["csv"]))
+    quiet.learn(2 * 4 * 8)
+    with open(tmp_path / "quiet" / "progress.csv") as file:
+        assert "train/exploration_snr" not in next(csv.DictReader(file))
