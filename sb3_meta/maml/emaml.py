@@ -261,8 +261,8 @@ class EMAML(MAML):
         return term, logs
 
     def _term_statistics(self, terms: MetaTerms, weighted_score: th.Tensor) -> dict[str, float]:
-        """Per-task gradient contributions of the two terms (the gradient in task i's copy of θ), their norm
-        ratio and signal-to-noise ratios over the meta-batch."""
+        """Per-task gradient contributions of the two terms (the gradient in task i's copy of θ; with twin tasks,
+        per pair), their norm ratio and signal-to-noise ratios over the meta-batch."""
         start = list(terms.start.values())
 
         def per_task(objective: th.Tensor) -> th.Tensor:
@@ -277,6 +277,8 @@ class EMAML(MAML):
             exploration, maml = maml - plain_grads, plain_grads
         else:  # "dice" has the same gradient as "score"
             exploration = per_task(weighted_score.sum())
+        if self.exploration_baseline == "same_task":  # twins are not independent: a pair is one contribution
+            maml, exploration = (g.reshape(-1, 2, g.shape[1]).mean(1) for g in (maml, exploration))
         maml_norm = maml.mean(0).norm().item()
         return {
             "exploration_grad_ratio": exploration.mean(0).norm().item() / max(maml_norm, 1e-12),
