@@ -44,12 +44,18 @@ class EMAML(MAML):
 
     λ's scale. λ = 1 multiplies the sum of log-probabilities over the T pre-update trajectories of a task; the
     paper's Eq. 4 pairs each pre-update trajectory with a post-update return and *averages* over them, which is
-    λ = 1/T here (``exploration_weight="paper"``; T ≈ 60 on KrazyWorld-v0 with 500 steps a task). Measured on
-    KrazyWorld-v0 at λ = 1 the term's gradient is several times the MAML term's and its signal-to-noise ratio
-    over the meta-batch is about 0 (``train/exploration_grad_ratio``, ``train/exploration_snr``).
+    λ = 1/T here (``exploration_weight="paper"``; T ≈ 66 on KrazyWorld-v0 with 500 steps a task).
 
-    Default λ: ``"paper"`` (1/T), from the sweep ``python -m sb3_meta.maml.lambda_sweep`` (KrazyWorld-v0,
-    see ``sb3_meta/maml/README.md`` for the command and its numbers): SWEEP_SUMMARY
+    Default λ = ``"paper"``, chosen by the sweep ``python -m sb3_meta.maml.lambda_sweep --timesteps 512000
+    --seeds 0 1 2`` (KrazyWorld-v0, defaults otherwise, 64 held-out tasks per seed; table and the other options
+    in ``sb3_meta/maml/README.md``). At 512k steps the held-out post-update return did not separate the
+    values: 0.161 ± 0.007 (λ = 1), 0.162 ± 0.015 (1/T), 0.160 ± 0.013 (0.03), 0.164 ± 0.013 (0, MAML's
+    estimator), the untrained control 0.139 ± 0.014 (mean ± s.e. over 3 seeds, goals per episode). What did
+    separate them is the term's size: at λ = 1 its gradient is 4.7× the MAML term's (0.078× at 1/T, 0.15× at
+    0.03) while its signal-to-noise ratio over the meta-batch is 0.14 (the MAML term's 0.24-0.30), so at λ = 1
+    the direction of the meta-update is mostly the term's noise, and on Krazy Maze λ = 1 was measured worse
+    than MAML (issue 8). At 1/T the term is a small correction at the paper's own weighting (the estimate is
+    then unbiased for MAML's gradient plus 1/T of the exploration part of ∇J); λ = 1 remains the exact ∇J.
 
     Every parameter not listed here is MAML's (:class:`~sb3_meta.MAML`, same defaults).
 
