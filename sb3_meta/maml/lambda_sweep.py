@@ -2,11 +2,15 @@
 
     python -m sb3_meta.maml.lambda_sweep --timesteps 640000 --seeds 0 1 2 --workers 2 --out sweep.jsonl
 
+    python -m sb3_meta.maml.lambda_sweep --at-init 4 --configs 1 same_task_1 lvc
+
 Per seed, the untrained control (the same initial policy, the same one inner step on the held-out tasks) and
 one run per configuration (``EMAML`` defaults otherwise, ``eval_freq=0``), evaluated at the end on the seed's
 64 held-out tasks with the paper's test protocol. Every run logs the term's gradient statistics
 (``train/exploration_grad_ratio``, ``train/exploration_snr``, ``train/maml_term_snr``), averaged here over the
 meta-iterations. Finished runs are appended to ``--out`` (one JSON line each) and skipped when it is run again.
+``--at-init N`` instead prints the term's statistics (and the mean |R̂_post − b|) at the initial policy of the
+first seed, averaged over N meta-batches, without training.
 """
 
 from __future__ import annotations
@@ -29,8 +33,27 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "0": {"exploration_weight": 0.0},
     "paper_same_task": {"exploration_weight": "paper", "exploration_baseline": "same_task"},
     "lvc": {"exploration_weight": 1.0, "exploration_estimator": "lvc"},
+    "same_task_1": {"exploration_weight": 1.0, "exploration_baseline": "same_task"},
 }
 STATISTICS = ("exploration_grad_ratio", "exploration_snr", "maml_term_snr", "exploration_weight")
+
+
+def statistics_at_init(name: str, seed: int, batches: int, env_id: str) -> dict[str, float]:
+    """The term's statistics at the initial policy, averaged over ``batches`` fresh meta-batches."""
+    import torch as th
+
+    th.set_num_threads(1)
+    import krazy_gym  # noqa: F401  (registers the envs)
+    from sb3_meta import EMAML
+
+    model = EMAML("MlpPolicy", env_id, seed=seed, eval_freq=0, **CONFIGS[name])
+    rows = []
+    for _ in range(batches):
+        data = model._collect_meta_batch(model._require_env(), model._sample_training_tasks(), 1, model._generator)
+        assert data is not None
+        rows.append(model._meta_objective(data)[1])
+    keys = ("exploration_weight_abs", *STATISTICS)
+    return {key: float(np.mean([row.get(key, math.nan) for row in rows])) for key in keys}
 
 
 def run(job: tuple[str, int, int, str]) -> dict[str, Any]:
@@ -97,7 +120,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--env", default="KrazyWorld-v0")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--out", type=Path, default=Path("lambda_sweep.jsonl"))
+    parser.add_argument("--at-init", type=int, default=0, metavar="N", help="statistics at the initial policy")
     args = parser.parse_args(argv)
+    if args.at_init:
+        for name in args.configs:
+            print(name, json.dumps(statistics_at_init(name, args.seeds[0], args.at_init, args.env)), flush=True)
+        return
     done = [json.loads(line) for line in args.out.read_text().splitlines()] if args.out.exists() else []
     finished = {(r["config"], r["seed"]) for r in done}
     jobs = [("control", seed, args.timesteps, args.env) for seed in args.seeds]

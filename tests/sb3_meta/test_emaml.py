@@ -17,6 +17,7 @@ from stable_baselines3.common.logger import configure
 from sb3_meta import EMAML, MAML
 from sb3_meta.common.envs.maml_tasks import PointNavigationEnv, TwoArmedBanditVecEnv
 from sb3_meta.common.functional import pre_update_trajectories, signal_to_noise, twin_values
+from sb3_meta.maml.lambda_sweep import summarize
 
 TINY = {"n_tasks": 4, "n_steps_per_task": 8, "envs_per_task": 2, "eval_freq": 0}
 EXACT = {"meta_algo": "vpg", "baseline": "none", "normalize_advantage": False, "max_grad_norm": None, "ent_coef": 0.0}
@@ -134,3 +135,15 @@ def test_learn_logs_the_term_statistics(tmp_path: Path) -> None:
     quiet.learn(2 * 4 * 8)
     with open(tmp_path / "quiet" / "progress.csv") as file:
         assert "train/exploration_snr" not in next(csv.DictReader(file))
+
+
+def test_sweep_summary_measures_gains_against_each_seeds_control() -> None:
+    results = [
+        {"config": "control", "seed": 0, "post_update_return": 0.1},
+        {"config": "control", "seed": 1, "post_update_return": 0.3},
+        {"config": "paper", "seed": 0, "post_update_return": 0.2, "exploration_grad_ratio": 0.1},
+        {"config": "paper", "seed": 1, "post_update_return": 0.5, "exploration_grad_ratio": 0.3},
+    ]
+    (row,) = [line for line in summarize(results).splitlines() if line.startswith("| paper |")]
+    # gains 0.1 and 0.2: mean 0.15, standard error 0.05; post-update 0.35 ± 0.15
+    assert "| 0.350 ± 0.150 | 0.150 ± 0.050 | 0.200 ± 0.100 |" in row
