@@ -1,14 +1,21 @@
-"""The paper's test protocol (Appendix C) on fixed held-out tasks, shared by every algorithm."""
+"""The paper's test protocol (Appendix C) on fixed held-out tasks, shared by every algorithm, with its controls."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field, fields
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+import torch as th
 
 HEURISTIC_KEYS = ("tile_types_visited", "death_tile_deaths", "goals")
+#: trials per held-out task of ``evaluate_meta_policy`` by default, per family (RL²: a trial's return is noisy)
+DEFAULT_TRIALS_PER_TASK = {"maml": 1, "rl2": 10}
+#: episodes per held-out task of the random agent of ``evaluate_meta_policy(..., controls=True)``
+RANDOM_EPISODES = 10
 
 
 @dataclass
@@ -20,7 +27,12 @@ class MetaEvalReport:
     explore and exploit episodes. ``heuristics`` holds, on Krazy World, the paper's three metrics per task
     (means over the evaluated episodes): ``tile_types_visited`` (fraction of the tile types present that the
     agent entered), ``death_tile_deaths`` (deaths on a death tile per episode) and ``goals`` (goals reached
-    per episode); it is empty for envs that do not report ``episode_stats``.
+    per episode); it is empty for envs that do not report ``episode_stats``. Every array is the mean over the
+    ``trials_per_task`` trials (adaptations) of each task.
+
+    With ``controls=True``: ``untrained`` is the report of the untrained control (a freshly initialised policy
+    of the same architecture, put through the same adaptation), ``random_returns`` the mean episode return of a
+    uniform-random agent per task (``None`` when the model cannot rebuild its env).
     """
 
     pre_update_returns: np.ndarray | None = None
@@ -29,6 +41,31 @@ class MetaEvalReport:
     explore_returns: np.ndarray | None = None
     exploit_returns: np.ndarray | None = None
     heuristics: dict[str, np.ndarray] = field(default_factory=dict)
+    untrained: MetaEvalReport | None = None
+    random_returns: np.ndarray | None = None
+
+    @property
+    def adapted_returns(self) -> np.ndarray:
+        """``[n_tasks]``: the return after adaptation (post-update, or the exploit episodes of a trial)."""
+        value = self.post_update_returns if self.post_update_returns is not None else self.exploit_returns
+        if value is None:
+            raise ValueError("this report holds no returns")
+        return value
+
+    @property
+    def before_returns(self) -> np.ndarray:
+        """``[n_tasks]``: the return before adaptation (pre-update, or the explore episodes of a trial)."""
+        value = self.pre_update_returns if self.pre_update_returns is not None else self.explore_returns
+        if value is None:
+            raise ValueError("this report holds no returns")
+        return value
+
+    @property
+    def meta_learning_gain(self) -> np.ndarray:
+        """``[n_tasks]``: return after adaptation minus the untrained control's after the same adaptation."""
+        if self.untrained is None:
+            raise ValueError("the report has no untrained control: call evaluate_meta_policy(..., controls=True)")
+        return self.adapted_returns - self.untrained.adapted_returns
 
 
 def heuristics_from_episode_stats(stats_per_task: Sequence[Sequence[dict[str, Any]]]) -> dict[str, np.ndarray]:
@@ -46,16 +83,139 @@ def heuristics_from_episode_stats(stats_per_task: Sequence[Sequence[dict[str, An
     }
 
 
-def evaluate_meta_policy(model: Any, tasks: Sequence[Any], **kwargs: Any) -> MetaEvalReport:
+def random_agent_returns(
+    env: str | Callable[[], gym.Env] | Any,
+    tasks: Sequence[Any],
+    episodes_per_task: int,
+    seed: int = 0,
+    env_kwargs: dict[str, Any] | None = None,
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """A uniform-random agent on ``tasks``: per task, the mean return of its first ``episodes_per_task``
+    episodes, and the Krazy World heuristics over them (``{}`` for other envs).
+
+    :param env: a registered env id or a callable making one env of the task-distribution protocol
+    """
+    from sb3_meta.common.env_util import make_task_vec_env
+
+    if episodes_per_task < 1:
+        raise ValueError(f"episodes_per_task must be a positive integer, got {episodes_per_task!r}")
+    venv = make_task_vec_env(env, len(tasks), seed=seed, env_kwargs=env_kwargs)
+    for index, task in enumerate(tasks):
+        venv.env_method("set_task", task, indices=[index])
+    venv.reset()
+    venv.action_space.seed(seed)
+    running = np.zeros(len(tasks))
+    returns: list[list[float]] = [[] for _ in tasks]
+    stats: list[list[dict[str, Any]]] = [[] for _ in tasks]
+    while min(len(values) for values in returns) < episodes_per_task:
+        actions = np.array([venv.action_space.sample() for _ in tasks])
+        _, rewards, dones, infos = venv.step(actions)
+        running += rewards
+        for index in np.flatnonzero(dones).tolist():
+            if len(returns[index]) < episodes_per_task:
+                returns[index].append(float(running[index]))
+                if "episode_stats" in infos[index]:
+                    stats[index].append(infos[index]["episode_stats"])
+            running[index] = 0.0
+    venv.close()
+    return np.array([np.mean(values) for values in returns]), heuristics_from_episode_stats(stats)
+
+
+def _family(model: Any) -> str:
+    return "rl2" if hasattr(model, "episodes_per_trial") else "maml"
+
+
+@contextmanager
+def untrained_weights(model: Any, seed: int, keep_inner_lr: bool = False) -> Iterator[None]:
+    """Inside the block, ``model`` holds the weights that a fresh policy of its architecture gets from
+    ``torch.manual_seed(seed)``, and its learned inner step sizes (if any) their starting value ``inner_lr``
+    (with ``keep_inner_lr``: the learned values, to tell what the step size alone gives); its own weights, step
+    sizes and random streams (torch's global one and the evaluation generator) are restored afterwards."""
+    policy = model.policy
+    saved = {name: value.detach().clone() for name, value in policy.state_dict().items()}
+    lr_values = getattr(model, "inner_lr_values", None)
+    saved_lrs = lr_values.detach().clone() if lr_values is not None else None
+    generator = getattr(model, "_eval_generator", None)
+    generator_state = generator.get_state() if generator is not None else None
+    kwargs = dict(model.policy_kwargs)
+    if getattr(model, "use_sde", False):
+        kwargs["use_sde"] = True
+    with th.random.fork_rng(devices=[]):
+        th.manual_seed(seed)
+        fresh = model.policy_class(model.observation_space, model.action_space, model.lr_schedule, **kwargs)
+        policy.load_state_dict(fresh.state_dict())
+        with th.no_grad():
+            if lr_values is not None and not keep_inner_lr:
+                lr_values.fill_(float(model.inner_lr))
+        try:
+            yield
+        finally:
+            policy.load_state_dict(saved)
+            with th.no_grad():
+                if lr_values is not None and saved_lrs is not None:
+                    lr_values.copy_(saved_lrs)
+            if generator is not None and generator_state is not None:
+                generator.set_state(generator_state)
+
+
+def _average_trials(report: MetaEvalReport, n_tasks: int, trials: int) -> MetaEvalReport:
+    """A report over ``n_tasks * trials`` task-major rows averaged to one row per task."""
+
+    def mean(values: np.ndarray | None) -> np.ndarray | None:
+        return None if values is None else values.reshape(n_tasks, trials, *values.shape[1:]).mean(axis=1)
+
+    arrays = {f.name: mean(getattr(report, f.name)) for f in fields(report) if f.name.endswith("returns")}
+    heuristics = {key: mean(value) for key, value in report.heuristics.items()}
+    return MetaEvalReport(**arrays, heuristics=heuristics)  # type: ignore[arg-type]
+
+
+def _evaluate(model: Any, tasks: list[Any], trials: int, kwargs: dict[str, Any]) -> MetaEvalReport:
+    repeated = [task for task in tasks for _ in range(trials)]
+    report = model._evaluate_meta_policy(repeated, **kwargs)
+    return report if trials == 1 else _average_trials(report, len(tasks), trials)
+
+
+def evaluate_meta_policy(
+    model: Any,
+    tasks: Sequence[Any],
+    trials_per_task: int | None = None,
+    controls: bool = False,
+    control_seed: int | None = None,
+    random_episodes: int = RANDOM_EPISODES,
+    **kwargs: Any,
+) -> MetaEvalReport:
     """Run the paper's test protocol for ``model`` on fixed held-out ``tasks``.
 
     MAML / E-MAML: one inner update per task from fresh pre-update samples, then post-update sampling.
     RL² / E-RL²: one whole trial per task with the hidden state carried across its episodes.
     Keyword arguments go to the algorithm's own evaluation (for instance ``deterministic``).
+
+    :param trials_per_task: independent trials (MAML family: adaptations from fresh samples) per task, whose
+        results are averaged; default :data:`DEFAULT_TRIALS_PER_TASK` (1 for the MAML family, 10 for RL²)
+    :param controls: also evaluate the controls: the untrained policy of the same architecture after the same
+        adaptation (MAML family: the same inner step(s) at the same starting inner learning rate; RL² family: an
+        untrained recurrent policy over the same trials), in ``report.untrained``, and a uniform-random agent
+        over ``random_episodes`` episodes per task, in ``report.random_returns``
+    :param control_seed: torch seed of the untrained control's initialisation (default: the model's seed, so
+        the control is the run's own starting point up to SB3's seeding order; 0 without a seed)
     """
     evaluate = getattr(model, "_evaluate_meta_policy", None)
     if evaluate is None:
         raise TypeError(
             f"evaluate_meta_policy() needs an sb3_meta model (MAML, EMAML, RL2 or ERL2), got {type(model).__name__}"
         )
-    return evaluate(list(tasks), **kwargs)
+    tasks = list(tasks)
+    trials = DEFAULT_TRIALS_PER_TASK[_family(model)] if trials_per_task is None else trials_per_task
+    if isinstance(trials, bool) or not isinstance(trials, int | np.integer) or trials < 1:
+        raise ValueError(f"trials_per_task must be a positive integer, got {trials_per_task!r}")
+    report = _evaluate(model, tasks, int(trials), kwargs)
+    if controls:
+        seed = control_seed if control_seed is not None else (model.seed if model.seed is not None else 0)
+        with untrained_weights(model, seed):
+            report.untrained = _evaluate(model, tasks, int(trials), kwargs)
+        env = getattr(model, "_env_spec", None) or getattr(model, "env_spec", None)
+        if env is not None:
+            report.random_returns, _ = random_agent_returns(
+                env, tasks, random_episodes, env_kwargs=getattr(model, "env_kwargs", None)
+            )
+    return report

@@ -171,7 +171,7 @@ class ActionDistribution:
 def inner_sgd_step(
     params: Parameters,
     task_losses: th.Tensor,
-    inner_lrs: th.Tensor | float,
+    inner_lrs: th.Tensor | Sequence[th.Tensor] | float,
     max_grad_norm: float | None,
     first_order: bool,
 ) -> tuple[Parameters, th.Tensor]:
@@ -179,7 +179,8 @@ def inner_sgd_step(
 
     :param params: per-task parameters ``[n_tasks, *shape]`` (part of the autograd graph of θ)
     :param task_losses: ``[n_tasks]``, task ``i``'s loss depends on slice ``i`` of ``params`` only
-    :param inner_lrs: one step size for all, or one per parameter tensor (learned, "Meta-SGD")
+    :param inner_lrs: one step size for all, one per parameter tensor (a tensor ``[n_params]``), or one per
+        scalar parameter (a sequence of tensors shaped like the parameters, Meta-SGD)
     :param max_grad_norm: per-task clipping of the whole gradient's norm; ``None``: off
     :param first_order: drop the dependence of the gradient on θ (first-order MAML)
     :return: the new per-task parameters and the per-task gradient norms (detached)
@@ -202,7 +203,7 @@ def inner_sgd_step(
         grads = tuple(g * scale.reshape(n_tasks, *([1] * (g.dim() - 1))) for g in grads)
     updated = {}
     for j, (name, grad) in enumerate(zip(names, grads, strict=True)):
-        lr = inner_lrs[j] if isinstance(inner_lrs, th.Tensor) else inner_lrs
+        lr = inner_lrs if isinstance(inner_lrs, float | int) else inner_lrs[j]
         updated[name] = params[name] - lr * grad
     return updated, norms.detach()
 

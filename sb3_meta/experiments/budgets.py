@@ -36,6 +36,8 @@ class Budget:
     :param n_train_tasks: tasks per meta-iteration (paper: 32); RL² runs this many trials in parallel
     :param n_test_tasks: fixed held-out test tasks (paper: 64)
     :param random_episodes: episodes per held-out task of the random-agent reference
+    :param eval_trials: trials per held-out task of each evaluation, per family (MAML family: independent
+        adaptations from fresh samples; RL² family: whole trials), averaged per task
     :param maml: constructor arguments of ``MAML`` / ``EMAML`` (beyond ``n_tasks``)
     :param rl2: constructor arguments of ``RL2`` / ``ERL2`` (beyond ``n_envs``)
     :param description: one line for ``--help`` and the logs
@@ -48,6 +50,7 @@ class Budget:
     n_train_tasks: int = 32
     n_test_tasks: int = 64
     random_episodes: int = 10
+    eval_trials: dict[str, int] = field(default_factory=lambda: {"maml": 1, "rl2": 10})
     maml: dict[str, Any] = field(default_factory=dict)
     rl2: dict[str, Any] = field(default_factory=dict)
     description: str = ""
@@ -62,9 +65,8 @@ class Budget:
         """Env steps of one meta-iteration (one meta-update) of ``algo`` under this budget."""
         hyper = self.hyperparameters(algo)
         if FAMILIES[algo] == "maml":
-            per_task = (
-                hyper.get("n_steps_per_task", 500) // hyper.get("envs_per_task", 4) * hyper.get("envs_per_task", 4)
-            )
+            envs_per_task = hyper.get("envs_per_task") or hyper.get("pre_update_episodes") or 4
+            per_task = hyper.get("n_steps_per_task", 500) // envs_per_task * envs_per_task
             return int(hyper["n_tasks"] * per_task * (hyper.get("inner_steps", 1) + 1))
         return int(hyper["n_envs"] * hyper.get("n_steps", 128))
 
@@ -83,6 +85,7 @@ class Budget:
             "schedule": self.schedule(algo),
             "n_test_tasks": self.n_test_tasks,
             "test_task_seed": TEST_TASK_SEED,
+            "eval_trials": self.eval_trials[FAMILIES[algo]],
             "hyperparameters": self.hyperparameters(algo),
         }
 
@@ -94,7 +97,9 @@ _MAML_PAPER: dict[str, Any] = {"n_steps_per_task": 500, "learning_rate": 1e-3, "
 
 # The RL² family: PPO on whole trials of 5 episodes (3 explore), 32 trials in parallel. The paper's β (1e-3),
 # clip 0.2, entropy 1e-3, GAE λ 0.997 and max grad norm 1.0; the rest sized for a 2-core CPU: a 64-unit LSTM
-# shared by actor and critic (no second LSTM for the critic), 2 PPO epochs on minibatches of 2,048 steps. The
+# shared by actor and critic (``shared_lstm=True``: the critic reads the actor's LSTM state, detached, so it
+# knows the trial's history; without it sb3-contrib gives the critic a feed-forward net of the observation
+# only), 2 PPO epochs on minibatches of 2,048 steps. The
 # LSTM's backward pass is most of the cost: 2 epochs ran about twice as fast as 4 (2.9k against 1.5k env steps/s
 # on a loaded 2-core machine) for a slightly slower start on Krazy Maze (-0.38 against -0.04 after 390k steps).
 # One rollout (a meta-iteration) is 32 trials x 256 steps = 8,192 env steps, several trials per env.
@@ -109,7 +114,7 @@ _RL2_PAPER: dict[str, Any] = {
     "gae_lambda": 0.997,
     "ent_coef": 1e-3,
     "max_grad_norm": 1.0,
-    "policy_kwargs": {"lstm_hidden_size": 64, "enable_critic_lstm": False},
+    "policy_kwargs": {"lstm_hidden_size": 64, "shared_lstm": True, "enable_critic_lstm": False},
 }
 
 BUDGETS: dict[str, Budget] = {
@@ -128,8 +133,9 @@ BUDGETS: dict[str, Budget] = {
             "n_steps": 32,
             "batch_size": 64,
             "n_epochs": 1,
-            "policy_kwargs": {"lstm_hidden_size": 8, "net_arch": [8], "enable_critic_lstm": False},
+            "policy_kwargs": {"lstm_hidden_size": 8, "net_arch": [8], "shared_lstm": True, "enable_critic_lstm": False},
         },
+        eval_trials={"maml": 1, "rl2": 2},
         description="a few meta-updates of tiny models, 1 seed: checks that everything runs (about a minute)",
     ),
     "small": Budget(

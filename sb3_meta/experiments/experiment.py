@@ -16,10 +16,17 @@ from sb3_meta.experiments.protocol import EnvSpec, Log, Run, held_out_tasks, ran
 from sb3_meta.experiments.results import (
     EVALUATION_COLUMNS,
     RANDOM_AGENT_COLUMNS,
+    TASK_COLUMNS,
     Row,
     atomic_write,
     read_rows,
     write_rows,
+)
+from sb3_meta.experiments.statistics import (
+    interval_estimate,
+    iqm,
+    paired_gain,
+    probability_of_improvement,
 )
 
 #: env steps of one run of ``--budget full`` (the paper's scale), for the wall-time estimate
@@ -39,21 +46,32 @@ class ExperimentResult:
 
 
 def random_agent_rows(envs: Mapping[str, EnvSpec], budget: Budget, out: Path, log: Log = print) -> dict[str, Row]:
-    """The random agent on each env's held-out tasks, measured once and kept in ``random_agent.csv``."""
-    path = out / "random_agent.csv"
+    """The random agent on each env's held-out tasks, measured once and kept in ``random_agent.csv`` (its
+    per-task returns in ``random_agent_tasks.csv``)."""
+    path, tasks_path = out / "random_agent.csv", out / "random_agent_tasks.csv"
     known = {row["env"]: row for row in read_rows(path, RANDOM_AGENT_COLUMNS)}
+    per_task: dict[str, list[Row]] = {}
+    for task_row in read_rows(tasks_path, TASK_COLUMNS):
+        per_task.setdefault(task_row["env"], []).append(task_row)
     result: dict[str, Row] = {}
     for name, env in envs.items():
         row = known.get(name)
-        if row is None or (row["n_test_tasks"], row["episodes_per_task"]) != (
-            budget.n_test_tasks,
-            budget.random_episodes,
+        if (
+            row is None
+            or (row["n_test_tasks"], row["episodes_per_task"]) != (budget.n_test_tasks, budget.random_episodes)
+            or len(per_task.get(name, [])) != budget.n_test_tasks
         ):
             tasks = held_out_tasks(env, budget.n_test_tasks)
             row = {"env": name, **random_agent(env, tasks, budget.random_episodes)}
+            per_task[name] = [
+                {"env": name, "policy": "random", "evaluation": 0, "env_steps": 0, "task": index, **values}
+                for index, value in enumerate(row.pop("task_returns"))
+                for values in [{"before_return": float(value), "adapted_return": float(value)}]
+            ]
             log(f"[{name}] random agent on the {len(tasks)} held-out tasks: return {row['return_mean']:.3f}")
         known[name] = result[name] = row
     write_rows(path, known.values(), RANDOM_AGENT_COLUMNS)
+    write_rows(tasks_path, [task for rows in per_task.values() for task in rows], TASK_COLUMNS)
     return result
 
 
@@ -124,12 +142,14 @@ def run_experiment(
         for run in todo:
             run.execute(max_evaluations=max_evaluations, log=log)
     rows = [row for run in runs for row in run.rows()]
+    task_rows = [row for run in runs for row in run.task_rows()]
     csv_path = out / "evaluations.csv"
     write_rows(csv_path, rows, EVALUATION_COLUMNS)
-    figures = make_figures(rows, random, out)
+    write_rows(out / "task_returns.csv", task_rows, TASK_COLUMNS)
+    figures = make_figures(rows, random, out, task_rows)
     unfinished = [run.label for run in runs if not run.check()]
     summary = out / "summary.md"
-    text = summary_markdown(rows, random, budget, unfinished, estimate_full_scale)
+    text = summary_markdown(rows, random, budget, unfinished, estimate_full_scale, task_rows)
     atomic_write(summary, lambda file: file.write(text))
     return ExperimentResult(rows, random, figures, csv_path, summary, unfinished)
 
@@ -154,15 +174,105 @@ def _mean_std(values: Sequence[float]) -> str:
     return f"{array.mean():.3f} ± {array.std():.3f}" if len(array) > 1 else f"{array.mean():.3f}"
 
 
+def final_score_matrices(task_rows: Sequence[Row]) -> dict[tuple[str, str], dict[str, np.ndarray]]:
+    """Per (env, algorithm), the score matrices ``[seeds, tasks]`` of the runs' last evaluation: ``trained``
+    (return after adaptation) and ``untrained`` (the control's; row ``i`` belongs to the same run as row ``i``
+    of ``trained``). Runs without a control, or whose tasks differ from the others', are left out."""
+    runs: dict[tuple[str, str, int], dict[tuple[str, int], dict[int, float]]] = {}
+    for row in task_rows:
+        if row["policy"] in ("trained", "untrained"):
+            key = (row["env"], row["algo"], int(row["seed"]))
+            evaluation = runs.setdefault(key, {}).setdefault((row["policy"], int(row["evaluation"])), {})
+            evaluation[int(row["task"])] = float(row["adapted_return"])
+    grouped: dict[tuple[str, str], dict[str, list[dict[int, float]]]] = {}
+    for (env, algo, _), evaluations in sorted(runs.items()):
+        trained = [index for policy, index in evaluations if policy == "trained"]
+        if not trained or ("untrained", 0) not in evaluations:
+            continue
+        group = grouped.setdefault((env, algo), {"trained": [], "untrained": []})
+        group["trained"].append(evaluations[("trained", max(trained))])
+        group["untrained"].append(evaluations[("untrained", 0)])
+    matrices: dict[tuple[str, str], dict[str, np.ndarray]] = {}
+    for pair, group in grouped.items():
+        tasks = sorted(group["trained"][0])
+        if all(sorted(scores) == tasks for scores in group["trained"] + group["untrained"]):
+            matrices[pair] = {
+                policy: np.array([[scores[task] for task in tasks] for scores in per_run])
+                for policy, per_run in group.items()
+            }
+    return matrices
+
+
+def statistics_markdown(task_rows: Sequence[Row], random: Mapping[str, Row], reps: int = 2000) -> list[str]:
+    """The meta-learning gain over the untrained control and every pairwise comparison of algorithms on the
+    same env, with the interquartile mean over (seed, task), stratified-bootstrap 95 % intervals and the
+    probability of improvement (Agarwal et al. 2021), from the runs' last evaluation."""
+    matrices = final_score_matrices(task_rows)
+    if not matrices:
+        return []
+    lines = [
+        "",
+        "## Meta-learning gain over the untrained control",
+        "",
+        "Scores of the last evaluation per held-out task and seed (score matrix seeds x tasks). IQM: interquartile",
+        "mean over all (seed, task) scores; [ ]: 95 % stratified-bootstrap interval (seeds resampled within each",
+        f"task, {reps} replicates). Untrained control: the same architecture, untrained (the run's seed), after the",
+        "same adaptation. Gain: mean over (seed, task) of the return after adaptation minus the control's on the",
+        "same task. P(> control): probability that the trained run scores above the control on a task.",
+        "",
+        "| env | algorithm | seeds | after adaptation, IQM | untrained control, IQM | random agent | gain | "
+        "P(> control) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for (env, algo), matrix in matrices.items():
+        trained, untrained = matrix["trained"], matrix["untrained"]
+        gain = paired_gain(trained, untrained, reps=reps)
+        improvement = interval_estimate(probability_of_improvement, trained, untrained, reps=reps)
+        random_value = random.get(env, {}).get("return_mean", np.nan)
+        lines.append(
+            f"| {env} | {LABELS.get(algo, algo)} | {trained.shape[0]} | {interval_estimate(iqm, trained, reps=reps)} "
+            f"| {interval_estimate(iqm, untrained, reps=reps)} | {random_value:.3f} | {gain}"
+            f"{' (excludes 0)' if gain.excludes(0.0) else ''} | {improvement} |"
+        )
+    pairs = [
+        (env, a, b)
+        for env in dict.fromkeys(env for env, _ in matrices)
+        for a in LABELS
+        for b in LABELS
+        if list(LABELS).index(a) > list(LABELS).index(b) and (env, a) in matrices and (env, b) in matrices
+    ]
+    if pairs:
+        lines += [
+            "",
+            "## Comparisons between algorithms",
+            "",
+            "Return after adaptation at the last evaluation; IQM difference with its stratified-bootstrap interval",
+            "(each algorithm's seeds resampled on their own) and P(A > B), the probability of improvement.",
+            "",
+            "| env | A | B | IQM A | IQM B | IQM A - IQM B | P(A > B) |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for env, a, b in pairs:
+            x, y = matrices[(env, a)]["trained"], matrices[(env, b)]["trained"]
+            difference = interval_estimate(lambda u, v: iqm(u) - iqm(v), x, y, reps=reps)
+            improvement = interval_estimate(probability_of_improvement, x, y, reps=reps)
+            lines.append(
+                f"| {env} | {LABELS[a]} | {LABELS[b]} | {iqm(x):.3f} | {iqm(y):.3f} | {difference} | {improvement} |"
+            )
+    return lines
+
+
 def summary_markdown(
     rows: Sequence[Row],
     random: Mapping[str, Row],
     budget: Budget,
     unfinished: list[str],
     estimate_full_scale: bool = False,
+    task_rows: Sequence[Row] = (),
 ) -> str:
-    """The results table (final post-adaptation / exploit return, mean ± std over seeds), the measured speed and,
-    optionally, the wall time of the full budget extrapolated from it."""
+    """The results table (final post-adaptation / exploit return, mean ± std over seeds, and the untrained
+    control), the statistics of :func:`statistics_markdown` when the per-task rows are given, the measured speed
+    and, optionally, the wall time of the full budget extrapolated from it."""
     lines = [
         f"# Results, budget `{budget.name}`",
         "",
@@ -170,8 +280,8 @@ def summary_markdown(
         "the exploit episodes of a trial), mean ± standard deviation over seeds; before adaptation (pre-update /",
         "explore episodes) and the gap beside it. The random agent plays the same held-out tasks.",
         "",
-        "| env | algorithm | seeds | env steps | after adaptation | before adaptation | gap |",
-        "|---|---|---|---|---|---|---|",
+        "| env | algorithm | seeds | env steps | after adaptation | before adaptation | gap | untrained control |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     grouped = final_rows(rows)
     for env in dict.fromkeys([*(env for env, _ in grouped), *random]):
@@ -183,11 +293,12 @@ def summary_markdown(
             lines.append(
                 f"| {env} | {LABELS.get(algo, algo)} | {len(finals)} | {steps:,} | "
                 f"{_mean_std([r['adapted_return'] for r in finals])} | {_mean_std(before)} | "
-                f"{_mean_std([r['gap'] for r in finals])} |"
+                f"{_mean_std([r['gap'] for r in finals])} | {_mean_std([r['untrained_return'] for r in finals])} |"
             )
         if env in random:
             value = f"{random[env]['return_mean']:.3f}"
-            lines.append(f"| {env} | random agent | - | 0 | {value} | {value} | 0 |")
+            lines.append(f"| {env} | random agent | - | 0 | {value} | {value} | 0 | - |")
+    lines += statistics_markdown(task_rows, random)
     lines += ["", "## Speed", ""]
     lines += [
         "Env steps per second of each run (training and evaluations, from `wall_time_s`)"

@@ -1,7 +1,10 @@
 """The paper's figures from the evaluation rows: learning curves, the gap figure, the Krazy World heuristics.
 
-Curves are means over seeds at each evaluation (the seeds of one algorithm share their schedule), with a band
-of ± one standard deviation over seeds; the random agent, measured on the same held-out tasks, is a dashed line.
+Curves are means over seeds at each evaluation (the seeds of one algorithm share their schedule), with a 95 %
+bootstrap band (resampling seeds); the learning curves, given the per-task rows, show instead the interquartile
+mean over (seed, task) with its stratified-bootstrap band (``sb3_meta.experiments.statistics``). The random
+agent, measured on the same held-out tasks, is a dashed black line; each algorithm's untrained control (the
+same architecture, untrained, after the same adaptation) a dash-dotted line in the algorithm's colour.
 """
 
 from __future__ import annotations
@@ -14,6 +17,11 @@ import numpy as np
 
 from sb3_meta.experiments.budgets import FAMILIES
 from sb3_meta.experiments.results import Row
+from sb3_meta.experiments.statistics import interval_estimate, iqm
+from sb3_meta.experiments.statistics import mean as mean_of
+
+#: bootstrap replicates of a band point
+BAND_REPS = 500
 
 LABELS = {"maml": "MAML", "emaml": "E-MAML", "rl2": "RL²", "erl2": "E-RL²"}
 COLORS = {"maml": "tab:blue", "emaml": "tab:orange", "rl2": "tab:green", "erl2": "tab:red"}
@@ -24,20 +32,50 @@ HEURISTIC_TITLES = {
 }
 
 
-def curve(rows: Sequence[Row], column: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """Mean and standard deviation over seeds of ``column`` at each evaluation index, with the mean env steps.
+def curve(rows: Sequence[Row], column: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """Mean over seeds of ``column`` at each evaluation index, a 95 % bootstrap interval over the seeds, and
+    the mean env steps.
 
-    :return: ``x`` (env steps), ``mean``, ``std`` (0 with one seed) and the number of seeds
+    :return: ``x`` (env steps), ``mean``, ``low``, ``high`` (both the mean with one seed) and the number of seeds
     """
     by_index: dict[int, list[Row]] = {}
     for row in rows:
         by_index.setdefault(int(row["evaluation"]), []).append(row)
     indices = sorted(by_index)
     x = np.array([np.mean([row["env_steps"] for row in by_index[i]]) for i in indices], dtype=float)
-    values = [np.array([row[column] for row in by_index[i]], dtype=float) for i in indices]
-    mean = np.array([v.mean() for v in values])
-    std = np.array([v.std() for v in values])
-    return x, mean, std, len({row["seed"] for row in rows})
+    estimates = []
+    for i in indices:
+        values = np.array([row[column] for row in by_index[i]], dtype=float)
+        values = values[np.isfinite(values)]
+        if values.size == 0:
+            estimates.append((np.nan, np.nan, np.nan))
+            continue
+        estimate = interval_estimate(mean_of, values[:, None], reps=BAND_REPS)
+        estimates.append((estimate.value, estimate.low, estimate.high))
+    center, low, high = (np.array(column_values) for column_values in zip(*estimates, strict=True))
+    return x, center, low, high, len({row["seed"] for row in rows})
+
+
+def iqm_curve(task_rows: Sequence[Row]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The interquartile mean of ``adapted_return`` over (seed, task) at each evaluation index of the trained
+    policy's per-task rows, with its stratified-bootstrap 95 % interval: ``x``, ``iqm``, ``low``, ``high``."""
+    by_index: dict[int, dict[int, list[float]]] = {}
+    steps: dict[int, list[int]] = {}
+    for row in task_rows:
+        if row["policy"] == "trained":
+            index = int(row["evaluation"])
+            by_index.setdefault(index, {}).setdefault(int(row["seed"]), []).append(row["adapted_return"])
+            steps.setdefault(index, []).append(row["env_steps"])
+    x, center, low, high = [], [], [], []
+    for index in sorted(by_index):
+        per_seed = list(by_index[index].values())
+        width = min(len(values) for values in per_seed)
+        estimate = interval_estimate(iqm, np.array([values[:width] for values in per_seed]), reps=BAND_REPS)
+        x.append(float(np.mean(steps[index])))
+        center.append(estimate.value)
+        low.append(estimate.low)
+        high.append(estimate.high)
+    return np.array(x), np.array(center), np.array(low), np.array(high)
 
 
 def group(rows: Sequence[Row]) -> dict[tuple[str, str], list[Row]]:
@@ -47,9 +85,9 @@ def group(rows: Sequence[Row]) -> dict[tuple[str, str], list[Row]]:
     return grouped
 
 
-def _band(axis: Any, x: np.ndarray, mean: np.ndarray, std: np.ndarray, **style: Any) -> None:
-    axis.plot(x, mean, **style)
-    axis.fill_between(x, mean - std, mean + std, color=style.get("color"), alpha=0.2, linewidth=0)
+def _band(axis: Any, x: np.ndarray, center: np.ndarray, low: np.ndarray, high: np.ndarray, **style: Any) -> None:
+    axis.plot(x, center, **style)
+    axis.fill_between(x, low, high, color=style.get("color"), alpha=0.2, linewidth=0)
 
 
 def _random_line(axis: Any, value: float | None) -> None:
@@ -74,33 +112,56 @@ def _envs_and_algos(rows: Sequence[Row]) -> tuple[list[str], list[str]]:
     return envs, algos
 
 
-def learning_curves(rows: Sequence[Row], random: dict[str, Row], path: Path, show_before: bool = False) -> Path:
+def learning_curves(
+    rows: Sequence[Row],
+    random: dict[str, Row],
+    path: Path,
+    show_before: bool = False,
+    task_rows: Sequence[Row] = (),
+) -> Path:
     """Post-adaptation return (MAML family: after one inner step; RL² family: exploit episodes) against env
-    steps, one panel per env, as the paper's Figures 4 and 5.
+    steps, one panel per env, as the paper's Figures 4 and 5, with the random agent and each algorithm's
+    untrained control (the rows' ``untrained_return``) as reference lines.
 
     :param show_before: also draw the return before adaptation (pre-update / explore episodes), dotted
+    :param task_rows: the per-task rows (``TASK_COLUMNS``): the curves then show the interquartile mean over
+        (seed, task) with a stratified-bootstrap band instead of the mean over seeds
     """
     import matplotlib.pyplot as plt
 
     envs, _ = _envs_and_algos(rows)
     figure, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 4), squeeze=False)
     grouped = group(rows)
+    grouped_tasks = group(task_rows)
     for axis, env in zip(axes[0], envs, strict=True):
         for (row_env, algo), runs in grouped.items():
             if row_env != env:
                 continue
-            x, mean, std, seeds = curve(runs, "adapted_return")
-            label = f"{LABELS.get(algo, algo)} ({seeds} seed{'s' if seeds > 1 else ''})"
-            _band(axis, x, mean, std, color=COLORS.get(algo), label=label)
+            x, center, low, high, seeds = curve(runs, "adapted_return")
+            statistic = "mean"
+            if (env, algo) in grouped_tasks:
+                x, center, low, high = iqm_curve(grouped_tasks[(env, algo)])
+                statistic = "IQM"
+            label = f"{LABELS.get(algo, algo)} ({seeds} seed{'s' if seeds > 1 else ''}, {statistic})"
+            _band(axis, x, center, low, high, color=COLORS.get(algo), label=label)
             if show_before:
                 before = "pre_update_return" if FAMILIES.get(algo) == "maml" else "explore_return"
-                x, mean, std, _ = curve(runs, before)
+                x, center, low, high, _ = curve(runs, before)
                 style = {"color": COLORS.get(algo), "linestyle": ":"}
-                _band(axis, x, mean, std, label=f"{LABELS.get(algo, algo)} before adaptation", **style)
+                _band(axis, x, center, low, high, label=f"{LABELS.get(algo, algo)} before adaptation", **style)
+            control = np.array([row.get("untrained_return", np.nan) for row in runs], dtype=float)
+            if np.isfinite(control).any():
+                axis.axhline(
+                    float(np.nanmean(control)),
+                    color=COLORS.get(algo),
+                    linestyle="-.",
+                    linewidth=1,
+                    label=f"{LABELS.get(algo, algo)} untrained control",
+                )
         _random_line(axis, random.get(env, {}).get("return_mean"))
         ylabel = "return on the held-out tasks" if show_before else "return after adaptation"
         axis.set(title=env, xlabel="total env steps (pre- and post-update)", ylabel=ylabel)
-        axis.legend(fontsize=8)
+        axis.legend(fontsize=7)
     return _finish(figure, path)
 
 
@@ -124,8 +185,8 @@ def gap_figure(rows: Sequence[Row], path: Path) -> Path:
                 pairs = (("explore_return", "explore episodes"), ("exploit_return", "exploit episodes"))
             if runs:
                 for (column, label), style in zip(pairs, ({"linestyle": ":"}, {}), strict=True):
-                    x, mean, std, _ = curve(runs, column)
-                    _band(axis, x, mean, std, color=COLORS.get(algo), label=label, **style)
+                    x, center, low, high, _ = curve(runs, column)
+                    _band(axis, x, center, low, high, color=COLORS.get(algo), label=label, **style)
                 axis.legend(fontsize=7)
             axis.set_title(f"{LABELS.get(algo, algo)}, {env}", fontsize=9)
             axis.set_xlabel("env steps", fontsize=8)
@@ -143,19 +204,22 @@ def heuristics_figure(rows: Sequence[Row], random: dict[str, Row], env: str, pat
     for axis, (key, title) in zip(axes[0], HEURISTIC_TITLES.items(), strict=True):
         for (row_env, algo), runs in grouped.items():
             if row_env == env:
-                x, mean, std, _ = curve(runs, key)
-                _band(axis, x, mean, std, color=COLORS.get(algo), label=LABELS.get(algo, algo))
+                x, center, low, high, _ = curve(runs, key)
+                _band(axis, x, center, low, high, color=COLORS.get(algo), label=LABELS.get(algo, algo))
         _random_line(axis, random.get(env, {}).get(key))
         axis.set(title=f"{title} ({env})", xlabel="total env steps")
         axis.legend(fontsize=8)
     return _finish(figure, path)
 
 
-def make_figures(rows: Sequence[Row], random: dict[str, Row], out: Path) -> list[Path]:
+def make_figures(rows: Sequence[Row], random: dict[str, Row], out: Path, task_rows: Sequence[Row] = ()) -> list[Path]:
     """Every figure the rows allow; the heuristics only for envs that report them (Krazy World)."""
     if not rows:
         return []
-    paths = [learning_curves(rows, random, out / "learning_curves.png"), gap_figure(rows, out / "gap.png")]
+    paths = [
+        learning_curves(rows, random, out / "learning_curves.png", task_rows=task_rows),
+        gap_figure(rows, out / "gap.png"),
+    ]
     envs, _ = _envs_and_algos(rows)
     for env in envs:
         if any(np.isfinite(row["goals"]) for row in rows if row["env"] == env):

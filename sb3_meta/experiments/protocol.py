@@ -17,14 +17,16 @@ import gymnasium as gym
 import numpy as np
 
 import krazy_gym  # noqa: F401  (registers the Krazy World ids, also in worker processes)
-from sb3_meta.common.env_util import check_task_protocol, make_env_factory, make_task_vec_env
-from sb3_meta.common.evaluation import HEURISTIC_KEYS, evaluate_meta_policy, heuristics_from_episode_stats
+from sb3_meta.common.env_util import check_task_protocol, make_env_factory
+from sb3_meta.common.evaluation import HEURISTIC_KEYS, MetaEvalReport, evaluate_meta_policy, random_agent_returns
 from sb3_meta.experiments.budgets import ALGORITHMS, FAMILIES, TEST_TASK_SEED, Budget
 from sb3_meta.experiments.results import (
     EVALUATION_COLUMNS,
+    TASK_COLUMNS,
     ExperimentFileError,
     Row,
     append_row,
+    append_rows,
     atomic_write,
     read_json,
     read_rows,
@@ -56,58 +58,52 @@ def held_out_tasks(env: EnvSpec, n_tasks: int, seed: int = TEST_TASK_SEED) -> li
 
 def random_agent(env: EnvSpec, tasks: Sequence[Any], episodes_per_task: int, seed: int = 0) -> Row:
     """A uniform-random agent on ``tasks``: mean episode return (and the Krazy World heuristics) over
-    ``episodes_per_task`` episodes of each task, averaged over tasks."""
-    venv = make_task_vec_env(env, len(tasks), seed=seed)
-    for index, task in enumerate(tasks):
-        venv.env_method("set_task", task, indices=[index])
-    venv.reset()
-    venv.action_space.seed(seed)
-    running = np.zeros(len(tasks))
-    returns: list[list[float]] = [[] for _ in tasks]
-    stats: list[list[dict[str, Any]]] = [[] for _ in tasks]
-    while min(len(values) for values in returns) < episodes_per_task:
-        actions = np.array([venv.action_space.sample() for _ in tasks])
-        _, rewards, dones, infos = venv.step(actions)
-        running += rewards
-        for index in np.flatnonzero(dones).tolist():
-            if len(returns[index]) < episodes_per_task:
-                returns[index].append(float(running[index]))
-                if "episode_stats" in infos[index]:
-                    stats[index].append(infos[index]["episode_stats"])
-            running[index] = 0.0
-    venv.close()
-    per_task = np.array([np.mean(values) for values in returns])
-    heuristics = heuristics_from_episode_stats(stats)
+    ``episodes_per_task`` episodes of each task, averaged over tasks; ``task_returns`` holds the per-task means
+    (not a column of ``random_agent.csv``)."""
+    per_task, heuristics = random_agent_returns(env, tasks, episodes_per_task, seed=seed)
     return {
         "n_test_tasks": len(tasks),
         "episodes_per_task": episodes_per_task,
         "return_mean": float(per_task.mean()),
         "return_std": float(per_task.std()),
         **{key: float(np.mean(heuristics[key])) if heuristics else np.nan for key in HEURISTIC_KEYS},
+        "task_returns": per_task,
     }
 
 
-def evaluation_row(model: Any, tasks: Sequence[Any]) -> Row:
+def evaluation_row(model: Any, tasks: Sequence[Any], report: MetaEvalReport | None = None) -> Row:
     """The paper's test-time numbers of ``model`` (any of the four algorithms) on ``tasks``, means over tasks.
 
     ``adapted_return`` is what the learning curves show: the post-update return (MAML family) or the mean
-    return of the exploit episodes (RL² family); ``gap`` is it minus the pre-update / explore return.
+    return of the exploit episodes (RL² family); ``gap`` is it minus the pre-update / explore return. With a
+    ``report`` that has its untrained control (``evaluate_meta_policy(..., controls=True)``),
+    ``untrained_return`` is the control's ``adapted_return`` and ``meta_learning_gain`` the difference.
+
+    :param report: the evaluation to summarise (default: ``evaluate_meta_policy(model, tasks)`` now)
     """
-    report = evaluate_meta_policy(model, tasks)
+    report = evaluate_meta_policy(model, tasks) if report is None else report
     row: Row = {}
+    before, after = report.before_returns, report.adapted_returns
     if isinstance(model, MAML):
-        assert report.pre_update_returns is not None and report.post_update_returns is not None
-        before, after = report.pre_update_returns, report.post_update_returns
         row["pre_update_return"], row["post_update_return"] = float(before.mean()), float(after.mean())
     else:
-        assert report.explore_returns is not None and report.exploit_returns is not None
-        before, after = report.explore_returns, report.exploit_returns
         row["explore_return"], row["exploit_return"] = float(before.mean()), float(after.mean())
     row["adapted_return"], row["adapted_return_std"] = float(after.mean()), float(after.std())
     row["gap"] = float(after.mean() - before.mean())
+    if report.untrained is not None:
+        row["untrained_return"] = float(report.untrained.adapted_returns.mean())
+        row["meta_learning_gain"] = row["adapted_return"] - row["untrained_return"]
     for key in HEURISTIC_KEYS:
         row[key] = float(np.mean(report.heuristics[key])) if key in report.heuristics else np.nan
     return row
+
+
+def task_rows(report: MetaEvalReport, policy: str) -> list[Row]:
+    """One ``TASK_COLUMNS`` row per task (without the run's columns) of ``report``."""
+    return [
+        {"policy": policy, "task": index, "before_return": float(before), "adapted_return": float(after)}
+        for index, (before, after) in enumerate(zip(report.before_returns, report.adapted_returns, strict=True))
+    ]
 
 
 def _load_checkpoint(cls: type[Any], path: Path, env: EnvSpec, folder: Path) -> Any:
@@ -140,6 +136,7 @@ class Run:
         self.state_path = self.folder / "run.json"
         self.csv_path = self.folder / "evaluations.csv"
         self.checkpoint = self.folder / "model.zip"
+        self.tasks_path = self.folder / "task_returns.csv"
         self.schedule = budget.schedule(algo)
         self.config = {"env": env_name, "algo": algo, "seed": seed, **budget.config(algo)}
 
@@ -172,6 +169,28 @@ class Run:
     def rows(self) -> list[Row]:
         return read_rows(self.csv_path, EVALUATION_COLUMNS)
 
+    def task_rows(self) -> list[Row]:
+        """The per-task rows (``TASK_COLUMNS``) of the run: every evaluation's and the untrained control's."""
+        return read_rows(self.tasks_path, TASK_COLUMNS)
+
+    def _evaluate(self, model: Any, tasks: list[Any], index: int) -> Row:
+        """Evaluate ``model`` (and, the first time, its untrained control), append the per-task rows."""
+        known = [row for row in self.task_rows() if row["policy"] == "untrained"]
+        trials = self.budget.eval_trials[FAMILIES[self.algo]]
+        report = evaluate_meta_policy(model, tasks, trials_per_task=trials, controls=not known)
+        row = evaluation_row(model, tasks, report)
+        steps = int(model.num_timesteps)
+        run = {"env": self.env_name, "algo": self.algo, "seed": self.seed}
+        new = [{**run, "evaluation": index, "env_steps": steps, **task} for task in task_rows(report, "trained")]
+        if report.untrained is not None:
+            new += [{**run, "evaluation": 0, "env_steps": 0, **t} for t in task_rows(report.untrained, "untrained")]
+            control = float(report.untrained.adapted_returns.mean())
+        else:
+            control = float(np.mean([task["adapted_return"] for task in known]))
+        row["untrained_return"], row["meta_learning_gain"] = control, row["adapted_return"] - control
+        row["_task_rows"] = new
+        return row
+
     def execute(self, max_evaluations: int | None = None, log: Log = print) -> list[Row]:
         """Run (or continue) until the last evaluation of the schedule, or ``max_evaluations`` new ones."""
         if self.check():
@@ -191,12 +210,16 @@ class Run:
         if len(kept) < len(rows):  # rows past the checkpoint: only a copied-in older checkpoint leaves these
             write_rows(self.csv_path, kept, EVALUATION_COLUMNS)
         rows = kept
+        all_task_rows = self.task_rows()  # per-task rows of an evaluation whose row was not written are redone
+        kept_tasks = [row for row in all_task_rows if row["policy"] == "untrained" or row["evaluation"] < len(rows)]
+        if len(kept_tasks) < len(all_task_rows):
+            write_rows(self.tasks_path, kept_tasks, TASK_COLUMNS)
         tasks = held_out_tasks(self.env, self.budget.n_test_tasks)
         wall = float(rows[-1]["wall_time_s"]) if rows else 0.0
         done = 0
         if not rows or rows[-1]["env_steps"] < steps:  # the checkpoint's own evaluation was not written
             start = time.perf_counter()
-            row = evaluation_row(model, tasks)
+            row = self._evaluate(model, tasks, len(rows))
             wall += time.perf_counter() - start
             rows.append(self._record(model, row, len(rows), wall, log))
             done += 1
@@ -209,7 +232,7 @@ class Run:
                 return rows
             start = time.perf_counter()
             model.learn(target - model.num_timesteps, reset_num_timesteps=False)
-            row = evaluation_row(model, tasks)
+            row = self._evaluate(model, tasks, len(rows))
             wall += time.perf_counter() - start
             rows.append(self._record(model, row, len(rows), wall, log))
             done += 1
@@ -236,6 +259,7 @@ class Run:
 
     def _record(self, model: Any, row: Row, index: int, wall: float, log: Log) -> Row:
         steps = int(model.num_timesteps)
+        new_task_rows = row.pop("_task_rows", [])
         row = {
             "env": self.env_name,
             "algo": self.algo,
@@ -246,13 +270,14 @@ class Run:
             **row,
             "wall_time_s": wall,
         }
-        atomic_write(self.checkpoint, model.save, binary=True)  # first the model, then its row
+        atomic_write(self.checkpoint, model.save, binary=True)  # first the model, then its per-task rows and row
+        append_rows(self.tasks_path, new_task_rows, TASK_COLUMNS)
         append_row(self.csv_path, row, EVALUATION_COLUMNS)
         before = row.get("pre_update_return", row.get("explore_return"))
         what = "post-update" if FAMILIES[self.algo] == "maml" else "exploit"
         log(
             f"[{self.label}] {steps:>11,} env steps  {what} return {row['adapted_return']:.3f} "
-            f"(before adaptation {before:.3f})  {wall:6.0f} s"
+            f"(before adaptation {before:.3f}, untrained control {row['untrained_return']:.3f})  {wall:6.0f} s"
         )
         return row
 

@@ -30,6 +30,8 @@ EVALUATION_COLUMNS = (
     "adapted_return",
     "adapted_return_std",
     "gap",
+    "untrained_return",
+    "meta_learning_gain",
     "tile_types_visited",
     "death_tile_deaths",
     "goals",
@@ -46,8 +48,22 @@ RANDOM_AGENT_COLUMNS = (
     "death_tile_deaths",
     "goals",
 )
-_TEXT_COLUMNS = {"env", "algo"}
-_INT_COLUMNS = {"seed", "evaluation", "env_steps", "meta_updates", "n_test_tasks", "episodes_per_task"}
+#: one row per held-out task and evaluation of one run (``policy``: ``trained`` for the run's model at that
+#: evaluation, ``untrained`` for its untrained control, evaluated once, at evaluation 0), and per task of the
+#: random agent (``policy`` ``random``, ``algo`` and ``seed`` empty): the score matrices of the statistics
+TASK_COLUMNS = (
+    "env",
+    "algo",
+    "seed",
+    "policy",
+    "evaluation",
+    "env_steps",
+    "task",
+    "before_return",
+    "adapted_return",
+)
+_TEXT_COLUMNS = {"env", "algo", "policy"}
+_INT_COLUMNS = {"seed", "evaluation", "env_steps", "meta_updates", "n_test_tasks", "episodes_per_task", "task"}
 
 Row = dict[str, Any]
 
@@ -104,12 +120,18 @@ def write_rows(path: Path, rows: Iterable[Row], columns: Sequence[str]) -> None:
 
 def append_row(path: Path, row: Row, columns: Sequence[str]) -> None:
     """Append one row (and the header to a new file), flushed to disk before returning."""
+    append_rows(path, [row], columns)
+
+
+def append_rows(path: Path, rows: Iterable[Row], columns: Sequence[str]) -> None:
+    """Append rows (and the header to a new file), flushed to disk before returning."""
     new = not path.exists() or path.stat().st_size == 0
     with path.open("a", newline="") as file:
         writer = csv.writer(file)
         if new:
             writer.writerow(columns)
-        writer.writerow([_format(row.get(column)) for column in columns])
+        for row in rows:
+            writer.writerow([_format(row.get(column)) for column in columns])
         file.flush()
         os.fsync(file.fileno())
 

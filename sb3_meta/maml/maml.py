@@ -20,6 +20,7 @@ from stable_baselines3.common.policies import (
 from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
 from stable_baselines3.common.utils import safe_mean
 
+from sb3_meta.common.baselines import normalize_per_task
 from sb3_meta.common.functional import (
     ActionDistribution,
     PolicyOutputs,
@@ -32,10 +33,80 @@ from sb3_meta.maml.objective import (
     POLICY_GRADIENT_ALGOS,
     AdvantageEstimator,
     MetaBatch,
+    TaskBatch,
 )
-from sb3_meta.maml.sampling import TaskSampler
+from sb3_meta.maml.sampling import Rollout, TaskSampler
 
 SelfMAML = TypeVar("SelfMAML", bound="MAML")
+
+#: ``learn_inner_lr`` values -> what gets its own learned step size (``None``: nothing is learned)
+INNER_LR_MODES: dict[Any, str | None] = {False: None, True: "tensor", "scalar": "scalar", "tensor": "tensor"}
+INNER_LR_MODES["parameter"] = "parameter"
+
+
+def _inner_lr_mode(learn_inner_lr: Any) -> str | None:
+    if not isinstance(learn_inner_lr, bool | str) or learn_inner_lr not in INNER_LR_MODES:
+        raise ValueError(
+            f"Unknown learn_inner_lr {learn_inner_lr!r}: choose False, True (= 'tensor'), 'scalar', 'tensor' or "
+            "'parameter' (Meta-SGD)"
+        )
+    return INNER_LR_MODES[learn_inner_lr]
+
+
+def _resolve_envs_per_task(envs_per_task: int | None, pre_update_episodes: int | None, n_steps_per_task: int) -> int:
+    """``envs_per_task`` from the two settings; contradictions raise ``ValueError``."""
+    if pre_update_episodes is None:
+        return 4 if envs_per_task is None else envs_per_task
+    if not isinstance(pre_update_episodes, int | np.integer) or isinstance(pre_update_episodes, bool):
+        raise ValueError(f"pre_update_episodes must be a positive integer or None, got {pre_update_episodes!r}")
+    if pre_update_episodes < 1:
+        raise ValueError(f"pre_update_episodes must be a positive integer or None, got {pre_update_episodes!r}")
+    if envs_per_task is not None and envs_per_task != pre_update_episodes:
+        raise ValueError(
+            f"envs_per_task={envs_per_task} contradicts pre_update_episodes={pre_update_episodes}: each of a task's "
+            "pre-update episodes is the first episode of one sub-env, so leave envs_per_task out (it then equals "
+            "pre_update_episodes) or set them equal"
+        )
+    if isinstance(n_steps_per_task, int | np.integer) and n_steps_per_task % pre_update_episodes:
+        raise ValueError(
+            f"n_steps_per_task={n_steps_per_task} is not a multiple of pre_update_episodes={pre_update_episodes}: "
+            f"each of the {pre_update_episodes} sub-envs of a task runs n_steps_per_task // pre_update_episodes "
+            "steps; pick a multiple, e.g. pre_update_episodes * (the env's typical episode length)"
+        )
+    return int(pre_update_episodes)
+
+
+class FirstEpisodeAdvantages:
+    """The advantage estimator of ``pre_update_episodes``: a pre-update batch keeps the advantages of each
+    sub-env's first episode only (zero elsewhere, so the inner loss sees exactly ``envs_per_task`` trajectories
+    per task), normalised over those steps; a post-update batch (``fit_on`` given) is left whole.
+
+    :param estimator: the :class:`~sb3_meta.maml.objective.AdvantageEstimator`, built without normalisation
+    :param normalize: normalise advantages per task (over the kept steps of a pre-update batch)
+    :param envs_per_task: sub-envs per task
+    """
+
+    def __init__(self, estimator: AdvantageEstimator, normalize: bool, envs_per_task: int) -> None:
+        self.estimator = estimator
+        self.normalize = normalize
+        self.envs_per_task = envs_per_task
+
+    def __call__(self, rollout: Rollout, fit_on: list[Rollout] | None = None) -> TaskBatch:
+        batch = self.estimator(rollout, fit_on)
+        if fit_on is not None:
+            if self.normalize:
+                batch.advantages = normalize_per_task(batch.advantages)
+            return batch
+        dones = rollout.dones.float()
+        first = rollout.rows_to_tasks((th.cumsum(dones, dim=1) - dones) == 0).to(batch.advantages.dtype)
+        advantages = batch.advantages * first
+        if self.normalize:
+            count = first.sum(dim=1, keepdim=True)
+            mean = advantages.sum(dim=1, keepdim=True) / count
+            variance = ((advantages - mean) * first).pow(2).sum(dim=1, keepdim=True) / (count - 1).clamp(min=1)
+            advantages = (advantages - mean) / (variance.sqrt() + 1e-8) * first
+        batch.advantages = advantages
+        return batch
 
 
 class MAML(MetaGradientMixin, BaseAlgorithm):
@@ -55,15 +126,28 @@ class MAML(MetaGradientMixin, BaseAlgorithm):
     :param n_tasks: tasks per meta-iteration (paper: 32)
     :param n_steps_per_task: env steps per task of each pre-update batch and of the post-update batch
         (paper: 500); each sub-env runs ``n_steps_per_task // envs_per_task`` of them
-    :param envs_per_task: parallel sub-envs per task. 4 (128 envs at 32 tasks, the top of the paper's 40-128
-        samplers) keeps a Krazy World episode mostly inside one batch while cutting Python steps 4-fold
+    :param envs_per_task: parallel sub-envs per task; default 4 (128 envs at 32 tasks, the top of the paper's
+        40-128 samplers), which keeps a Krazy World episode mostly inside one batch while cutting Python steps
+        4-fold; with ``pre_update_episodes`` it defaults to (and must equal) ``pre_update_episodes``
+    :param pre_update_episodes: the per-task pre-update sampling budget counted in episodes, E (the paper's
+        "fewer than 10 trajectories"); ``None`` (default): the inner update uses every step of the batch. When
+        set, each task runs E sub-envs (``envs_per_task = E``) of ``n_steps_per_task // E`` steps each, and the
+        inner update uses only the *first* episode of each sub-env (cut at the batch end if it is longer), so
+        every task adapts on exactly E trajectories. The steps after a sub-env's first episode are still sampled
+        and counted in ``num_timesteps`` (and, as independent samples, are left in E-MAML's term, which they do
+        not bias); choose ``n_steps_per_task // E`` close to the env's typical episode length (Krazy World's
+        energy budget of 12 ends most episodes within 12 steps) to waste few. The post-update batch is the
+        whole ``n_steps_per_task`` steps. ``n_steps_per_task`` must be a multiple of E
     :param inner_algo: inner loss, ``"vpg"`` (mean over the task's batch of −log π·Â) or ``"ppo"`` (clipped
         surrogate, ratio against the sampling parameters)
     :param inner_lr: inner SGD step size α. Tuned: 0.5. With the paper's 0.01 one step barely moves the policy
         on Krazy World (post-update return = pre-update return); over 2M steps 0.1 / 0.25 / 0.5 / 1.0 reached
         about 0.15 / 0.22 / 0.30 / 0.29 post-update goals per episode on held-out tasks
     :param inner_steps: inner gradient steps (paper: 1)
-    :param learn_inner_lr: learn one step size per parameter tensor with the meta-update ("Meta-SGD")
+    :param learn_inner_lr: learn the inner step size with the meta-update, starting at ``inner_lr``:
+        ``"scalar"`` (one α for every parameter), ``"tensor"`` or ``True`` (one α per parameter tensor) or
+        ``"parameter"`` (one α per scalar parameter, Meta-SGD, Li et al. 2017); ``False`` (default): fixed α.
+        The learned values are ``inner_lr_values`` (flat), logged as their mean ``train/inner_lr``
     :param first_order: drop the second-order terms (the Jacobian of U) from the meta-gradient
     :param simple_sampling: reuse the first pre-update batch for every inner step instead of sampling a fresh
         batch under each θ_k (the paper's option for an inner PPO)
@@ -110,11 +194,12 @@ class MAML(MetaGradientMixin, BaseAlgorithm):
         env: Any,
         n_tasks: int = 32,
         n_steps_per_task: int = 500,
-        envs_per_task: int = 4,
+        envs_per_task: int | None = None,
+        pre_update_episodes: int | None = None,
         inner_algo: str = "vpg",
         inner_lr: float = 0.5,
         inner_steps: int = 1,
-        learn_inner_lr: bool = False,
+        learn_inner_lr: bool | str = False,
         first_order: bool = False,
         simple_sampling: bool = False,
         meta_algo: str = "ppo",
@@ -142,7 +227,8 @@ class MAML(MetaGradientMixin, BaseAlgorithm):
     ) -> None:
         self.n_tasks = n_tasks
         self.n_steps_per_task = n_steps_per_task
-        self.envs_per_task = envs_per_task
+        self.pre_update_episodes = pre_update_episodes
+        self.envs_per_task = _resolve_envs_per_task(envs_per_task, pre_update_episodes, n_steps_per_task)
         self.inner_algo = inner_algo
         self.inner_lr = inner_lr
         self.inner_steps = inner_steps
@@ -200,6 +286,7 @@ class MAML(MetaGradientMixin, BaseAlgorithm):
                 "every sub-env needs at least one step; raise n_steps_per_task or lower envs_per_task"
             )
         positive("inner_lr", self.inner_lr)
+        _inner_lr_mode(self.learn_inner_lr)  # raises on an unknown mode
         if not callable(learning_rate):
             positive("learning_rate", learning_rate)
         positive("clip_range", self.clip_range)
@@ -240,15 +327,27 @@ class MAML(MetaGradientMixin, BaseAlgorithm):
         )
         self.policy = self.policy.to(self.device)
         self._adapted_names = adapted_parameter_names(self.policy)
-        self.inner_lrs: th.Tensor | None = None
-        if self.learn_inner_lr:
-            self.inner_lrs = th.full((len(self._adapted_names),), float(self.inner_lr), device=self.device)
-            self.inner_lrs.requires_grad_(True)
-            self.policy.optimizer.add_param_group({"params": [self.inner_lrs]})
+        self.inner_lr_values: th.Tensor | None = None
+        mode = _inner_lr_mode(self.learn_inner_lr)
+        if mode is not None:
+            named = dict(self.policy.named_parameters())
+            sizes = {"scalar": 1, "tensor": len(self._adapted_names)}
+            size = sizes.get(mode, sum(named[name].numel() for name in self._adapted_names))
+            self.inner_lr_values = th.full((size,), float(self.inner_lr), device=self.device, requires_grad=True)
+            self.policy.optimizer.add_param_group({"params": [self.inner_lr_values]})
         self._distribution = ActionDistribution(self.action_space)
         self._outputs = PolicyOutputs(self.policy, with_values=self.baseline == "critic")
-        self._advantages = AdvantageEstimator(
-            self.baseline, self.gamma, self.gae_lambda, self.normalize_advantage, self.observation_space
+        estimator = AdvantageEstimator(
+            self.baseline,
+            self.gamma,
+            self.gae_lambda,
+            self.normalize_advantage and self.pre_update_episodes is None,
+            self.observation_space,
+        )
+        self._advantages: Any = (
+            estimator
+            if self.pre_update_episodes is None
+            else FirstEpisodeAdvantages(estimator, self.normalize_advantage, self.envs_per_task)
         )
         self._sampler = TaskSampler(
             self._outputs,
@@ -273,7 +372,29 @@ class MAML(MetaGradientMixin, BaseAlgorithm):
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        return ["policy", "policy.optimizer"], (["inner_lrs"] if self.learn_inner_lr else [])
+        return ["policy", "policy.optimizer"], (["inner_lr_values"] if self.inner_lr_values is not None else [])
+
+    @property
+    def inner_lrs(self) -> Any:
+        """The learned inner step sizes in the layout of the inner update (``None`` with a fixed ``inner_lr``):
+        a tensor of one α per adapted parameter tensor (``"scalar"``: the one α repeated), or, for
+        ``"parameter"``, a list of tensors shaped like the adapted parameters."""
+        values = self.inner_lr_values
+        if values is None:
+            return None
+        n_tensors = len(self._adapted_names)
+        if values.numel() == 1 and n_tensors != 1:
+            return values.expand(n_tensors)
+        if values.numel() == n_tensors:
+            return values
+        named = dict(self.policy.named_parameters())
+        shapes = [named[name].shape for name in self._adapted_names]
+        chunks = th.split(values, [math.prod(shape) for shape in shapes])
+        return [chunk.reshape(shape) for chunk, shape in zip(chunks, shapes, strict=True)]
+
+    @inner_lrs.setter
+    def inner_lrs(self, value: Any) -> None:
+        raise AttributeError("inner_lrs is a view of inner_lr_values: set inner_lr_values instead")
 
     # ------------------------------------------------------------------------------------------ learning
 
@@ -362,8 +483,8 @@ class MAML(MetaGradientMixin, BaseAlgorithm):
         record("rollout/post_update_return", float(np.mean(data.post_update.rollout.mean_episode_returns())))
         for key, value in logs.items():
             record(f"train/{key}", value)
-        if self.inner_lrs is not None:
-            record("train/inner_lr", self.inner_lrs.detach().mean().item())
+        if self.inner_lr_values is not None:
+            record("train/inner_lr", self.inner_lr_values.detach().mean().item())
         record("train/n_updates", self._n_updates, exclude="tensorboard")
         for key, seconds in self._timings.items():
             record(f"time/{key}_s", seconds)

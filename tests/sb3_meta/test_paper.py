@@ -11,7 +11,13 @@ import pytest
 
 from sb3_meta.experiments import BUDGETS, ExperimentFileError, Run, run_experiment
 from sb3_meta.experiments.paper import main
-from sb3_meta.experiments.results import EVALUATION_COLUMNS, RANDOM_AGENT_COLUMNS, atomic_write, read_rows
+from sb3_meta.experiments.results import (
+    EVALUATION_COLUMNS,
+    RANDOM_AGENT_COLUMNS,
+    TASK_COLUMNS,
+    atomic_write,
+    read_rows,
+)
 
 TINY = BUDGETS["tiny"]
 # Four evaluations per run (0 and after each of three meta-iterations), to interrupt one in the middle.
@@ -48,6 +54,8 @@ def test_tiny_budget_writes_every_csv_and_png(tmp_path: Path, capsys: pytest.Cap
             math.isfinite(row[key]) == krazy_world for key in ("tile_types_visited", "death_tile_deaths", "goals")
         )
         assert row["wall_time_s"] > 0 or row["evaluation"] == 0
+        assert math.isfinite(row["untrained_return"])
+        assert row["meta_learning_gain"] == pytest.approx(row["adapted_return"] - row["untrained_return"], abs=1e-5)
     schedules = {algo: TINY.schedule(algo) for algo in ("maml", "rl2")}
     for env, algo, seed in runs:
         run_rows = [row for row in rows if (row["env"], row["algo"], row["seed"]) == (env, algo, seed)]
@@ -62,6 +70,26 @@ def test_tiny_budget_writes_every_csv_and_png(tmp_path: Path, capsys: pytest.Cap
         assert height > 200 and width > 200
     summary = (tmp_path / "summary.md").read_text()
     assert "| KrazyWorld-v0 | E-RL² | 1 |" in summary and "| KrazyMaze-v0 | random agent |" in summary
+    assert "## Meta-learning gain over the untrained control" in summary
+    assert "| KrazyWorld-v0 | E-RL² | RL² |" in summary  # a comparison with IQM and P(A > B)
+    task_rows = read_rows(tmp_path / "task_returns.csv", TASK_COLUMNS)
+    for env, algo, seed in runs:
+        run_rows = [row for row in rows if (row["env"], row["algo"], row["seed"]) == (env, algo, seed)]
+        per_task = [row for row in task_rows if (row["env"], row["algo"], row["seed"]) == (env, algo, seed)]
+        control = [row["adapted_return"] for row in per_task if row["policy"] == "untrained"]
+        assert len(control) == TINY.n_test_tasks  # the control, once per run
+        control_mean = sum(control) / len(control)
+        assert all(row["untrained_return"] == pytest.approx(control_mean, abs=1e-5) for row in run_rows)
+        for row in run_rows:  # every evaluation's per-task scores average to its row
+            scores = [
+                t["adapted_return"]
+                for t in per_task
+                if t["policy"] == "trained" and t["evaluation"] == row["evaluation"]
+            ]
+            assert len(scores) == TINY.n_test_tasks
+            assert row["adapted_return"] == pytest.approx(sum(scores) / len(scores), abs=1e-5)
+    random_tasks = read_rows(tmp_path / "random_agent_tasks.csv", TASK_COLUMNS)
+    assert len(random_tasks) == 2 * TINY.n_test_tasks and {row["policy"] for row in random_tasks} == {"random"}
     # the same command again skips every finished run and rewrites the same rows
     capsys.readouterr()
     main(["--budget", "tiny", "--out", str(tmp_path)])
@@ -97,6 +125,9 @@ def test_lost_row_after_checkpoint_is_evaluated_again(tmp_path: Path) -> None:
     assert any(message.startswith("[KrazyWorld-v0 maml seed 0]         192 env steps") for message in messages)
     run_experiment(LONGER, tmp_path, ENV, ["maml"], log=lambda _: None)
     assert steps_of(tmp_path, "maml") == [0, 192, 384, 576]
+    evaluations = [(row["policy"], row["evaluation"]) for row in run.task_rows()]
+    assert sorted(set(evaluations)) == [("trained", i) for i in range(4)] + [("untrained", 0)]
+    assert all(evaluations.count(key) == LONGER.n_test_tasks for key in set(evaluations))  # no duplicates
 
 
 def test_damaged_or_foreign_files_give_a_clear_message(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
