@@ -90,10 +90,21 @@ class Budget:
         }
 
 
-# The MAML family: the paper's values (Appendix B) where it gives them, the library's tuned defaults elsewhere
-# (inner_lr 0.1, meta_steps 5: see the MAML docstring). 32 tasks x 500 steps, pre and post: 32,000 steps a
-# meta-iteration.
-_MAML_PAPER: dict[str, Any] = {"n_steps_per_task": 500, "learning_rate": 1e-3, "ent_coef": 1e-3, "max_grad_norm": 1.0}
+# The MAML family: the paper's values (Appendix B) where it gives them, and a per-task pre-update budget of 8
+# episodes (the paper's "fewer than 10 trajectories"): 8 sub-envs of 16 steps per task, the inner step on the
+# first episode of each (Krazy World episodes last 7 steps on average, 16 at the 99th percentile), so that
+# adaptation has to be learned: with the old 500 steps (about 60 episodes) one big VPG step of an untrained
+# policy matched meta-training. α = 0.5 (the library's tuned default); the measurements that chose this
+# configuration are in README.md here ("Why this configuration"). 32 tasks x 128 steps, pre and post: 8,192
+# env steps a meta-iteration.
+_MAML_PAPER: dict[str, Any] = {
+    "n_steps_per_task": 128,
+    "pre_update_episodes": 8,
+    "inner_lr": 0.5,
+    "learning_rate": 1e-3,
+    "ent_coef": 1e-3,
+    "max_grad_norm": 1.0,
+}
 
 # The RL² family: PPO on whole trials of 5 episodes (3 explore), 32 trials in parallel. The paper's β (1e-3),
 # clip 0.2, entropy 1e-3, GAE λ 0.997 and max grad norm 1.0; the rest sized for a 2-core CPU: a 64-unit LSTM

@@ -1,8 +1,9 @@
 """The paper's figures from the evaluation rows: learning curves, the gap figure, the Krazy World heuristics.
 
 Curves are means over seeds at each evaluation (the seeds of one algorithm share their schedule), with a 95 %
-bootstrap band (resampling seeds); the learning curves, given the per-task rows, show instead the interquartile
-mean over (seed, task) with its stratified-bootstrap band (``sb3_meta.experiments.statistics``). The random
+bootstrap band (resampling seeds); the learning curves, given the per-task rows, show the mean over (seed,
+task) with its stratified-bootstrap band (``sb3_meta.experiments.statistics``), the same mean as the reference
+lines and the CSV's ``adapted_return`` (``summary.md`` gives the interquartile means). The random
 agent, measured on the same held-out tasks, is a dashed black line; each algorithm's untrained control (the
 same architecture, untrained, after the same adaptation) a dash-dotted line in the algorithm's colour.
 """
@@ -17,7 +18,7 @@ import numpy as np
 
 from sb3_meta.experiments.budgets import FAMILIES
 from sb3_meta.experiments.results import Row
-from sb3_meta.experiments.statistics import interval_estimate, iqm
+from sb3_meta.experiments.statistics import interval_estimate
 from sb3_meta.experiments.statistics import mean as mean_of
 
 #: bootstrap replicates of a band point
@@ -56,9 +57,9 @@ def curve(rows: Sequence[Row], column: str) -> tuple[np.ndarray, np.ndarray, np.
     return x, center, low, high, len({row["seed"] for row in rows})
 
 
-def iqm_curve(task_rows: Sequence[Row]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The interquartile mean of ``adapted_return`` over (seed, task) at each evaluation index of the trained
-    policy's per-task rows, with its stratified-bootstrap 95 % interval: ``x``, ``iqm``, ``low``, ``high``."""
+def task_curve(task_rows: Sequence[Row]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The mean of ``adapted_return`` over (seed, task) at each evaluation index of the trained policy's
+    per-task rows, with its stratified-bootstrap 95 % interval: ``x``, ``mean``, ``low``, ``high``."""
     by_index: dict[int, dict[int, list[float]]] = {}
     steps: dict[int, list[int]] = {}
     for row in task_rows:
@@ -70,7 +71,7 @@ def iqm_curve(task_rows: Sequence[Row]) -> tuple[np.ndarray, np.ndarray, np.ndar
     for index in sorted(by_index):
         per_seed = list(by_index[index].values())
         width = min(len(values) for values in per_seed)
-        estimate = interval_estimate(iqm, np.array([values[:width] for values in per_seed]), reps=BAND_REPS)
+        estimate = interval_estimate(mean_of, np.array([values[:width] for values in per_seed]), reps=BAND_REPS)
         x.append(float(np.mean(steps[index])))
         center.append(estimate.value)
         low.append(estimate.low)
@@ -124,8 +125,8 @@ def learning_curves(
     untrained control (the rows' ``untrained_return``) as reference lines.
 
     :param show_before: also draw the return before adaptation (pre-update / explore episodes), dotted
-    :param task_rows: the per-task rows (``TASK_COLUMNS``): the curves then show the interquartile mean over
-        (seed, task) with a stratified-bootstrap band instead of the mean over seeds
+    :param task_rows: the per-task rows (``TASK_COLUMNS``): the bands are then stratified-bootstrap intervals
+        of the mean over (seed, task) instead of bootstrap intervals over the seeds' means
     """
     import matplotlib.pyplot as plt
 
@@ -138,11 +139,9 @@ def learning_curves(
             if row_env != env:
                 continue
             x, center, low, high, seeds = curve(runs, "adapted_return")
-            statistic = "mean"
             if (env, algo) in grouped_tasks:
-                x, center, low, high = iqm_curve(grouped_tasks[(env, algo)])
-                statistic = "IQM"
-            label = f"{LABELS.get(algo, algo)} ({seeds} seed{'s' if seeds > 1 else ''}, {statistic})"
+                x, center, low, high = task_curve(grouped_tasks[(env, algo)])
+            label = f"{LABELS.get(algo, algo)} ({seeds} seed{'s' if seeds > 1 else ''})"
             _band(axis, x, center, low, high, color=COLORS.get(algo), label=label)
             if show_before:
                 before = "pre_update_return" if FAMILIES.get(algo) == "maml" else "explore_return"
