@@ -92,11 +92,11 @@ class Budget:
 
 # The MAML family: the paper's values (Appendix B) where it gives them, and a per-task pre-update budget of 8
 # episodes (the paper's "fewer than 10 trajectories"): 8 sub-envs of 16 steps per task, the inner step on the
-# first episode of each (Krazy World episodes last 7 steps on average, 16 at the 99th percentile), so that
-# adaptation has to be learned: with the old 500 steps (about 60 episodes) one big VPG step of an untrained
-# policy matched meta-training. α = 0.5 (the library's tuned default); the measurements that chose this
-# configuration are in README.md here ("Why this configuration"). 32 tasks x 128 steps, pre and post: 8,192
-# env steps a meta-iteration.
+# first episode of each (Krazy World episodes last 7 steps on average, 16 at the 99th percentile). α = 0.5 (the
+# library's tuned default): meta-trained MAML then scores 1.8 times its untrained control after the same
+# adaptation; an untrained policy with a larger step (α >= 4) still matches it. The measurements are in
+# README.md here ("Why this configuration"). 32 tasks x 128 steps, pre and post: 8,192 env steps a
+# meta-iteration.
 _MAML_PAPER: dict[str, Any] = {
     "n_steps_per_task": 128,
     "pre_update_episodes": 8,
