@@ -113,3 +113,16 @@ def test_learned_inner_lr_survives_save_and_load(tmp_path: object) -> None:
     loaded = MAML.load(path, env=point)
     assert th.equal(loaded.inner_lr_values, model.inner_lr_values)  # type: ignore[arg-type]
     loaded.learn(16, reset_num_timesteps=False)
+
+
+@pytest.mark.parametrize("budget", ["small", "full"])
+def test_the_experiments_maml_budget_is_eight_pre_update_episodes(budget: str) -> None:
+    from sb3_meta.experiments import BUDGETS
+
+    hyperparameters = {**BUDGETS[budget].hyperparameters("maml"), "n_tasks": 2}
+    model = MAML("MlpPolicy", "KrazyWorld-v0", seed=0, **hyperparameters)
+    assert model.pre_update_episodes == 8 and model.envs_per_task == 8 and model.n_steps_per_task == 128
+    assert isinstance(model._advantages, FirstEpisodeAdvantages)
+    assert BUDGETS[budget].meta_iteration_steps("maml") == 32 * 128 * 2
+    model.learn(1)
+    assert model.num_timesteps == 2 * 128 * 2  # one meta-iteration: pre- and post-update batches of 128 steps
