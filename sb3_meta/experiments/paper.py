@@ -16,6 +16,7 @@ from pathlib import Path
 
 from sb3_meta.experiments.budgets import ALGORITHMS, BUDGETS, PAPER_ENVS
 from sb3_meta.experiments.experiment import ExperimentResult, run_experiment
+from sb3_meta.experiments.hyperparameters import DEFAULT_RANGES
 from sb3_meta.experiments.results import ExperimentFileError
 
 
@@ -39,7 +40,43 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="stop each run after this many new evaluations (re-run the command to continue)",
     )
+    sampling = parser.add_argument_group(
+        "the paper's repetitions (Appendix C): hyperparameters sampled per repetition, in Optuna studies"
+    )
+    sampling.add_argument(
+        "--sample-hyperparameters",
+        nargs="?",
+        const=DEFAULT_RANGES,
+        type=Path,
+        metavar="RANGES.yml",
+        help=f"sample each repetition's hyperparameters uniformly from these ranges (default file: {DEFAULT_RANGES})",
+    )
+    sampling.add_argument("--storage", help="Optuna storage URL that every worker joins (default: sqlite in --out)")
+    sampling.add_argument("--repetitions", type=int, help="repetitions per env and algorithm (default: 64)")
+    sampling.add_argument("--study-name", help="first part of the study names (default: paper)")
     return parser
+
+
+def _run_sampled(parser: argparse.ArgumentParser, args: argparse.Namespace) -> ExperimentResult:
+    """``--sample-hyperparameters``: every input checked (parser error, exit 2) before any run starts."""
+    try:
+        from sb3_meta.experiments import repetitions
+    except ImportError as error:
+        parser.error(f"--sample-hyperparameters needs Optuna ({error}): pip install -e '.[zoo]'")
+    try:
+        plan = repetitions.prepare(
+            BUDGETS[args.budget],
+            args.out,
+            {env: env for env in args.envs},
+            args.algos,
+            args.sample_hyperparameters,
+            args.storage,
+            args.study_name or "paper",
+            repetitions.PAPER_REPETITIONS if args.repetitions is None else args.repetitions,
+        )
+    except ValueError as error:
+        parser.error(str(error))
+    return repetitions.execute(plan, args.workers, args.max_evaluations, args.threads or None)
 
 
 def main(argv: Sequence[str] | None = None) -> ExperimentResult:
@@ -49,20 +86,29 @@ def main(argv: Sequence[str] | None = None) -> ExperimentResult:
         parser.error("--workers must be at least 1")
     if args.max_evaluations is not None and args.max_evaluations < 1:
         parser.error("--max-evaluations must be at least 1")
+    if args.sample_hyperparameters is None:
+        given = [flag for flag in ("storage", "repetitions", "study_name") if getattr(args, flag) is not None]
+        if given:
+            parser.error(f"--{given[0].replace('_', '-')} needs --sample-hyperparameters")
+    elif args.seeds is not None:
+        parser.error("--seeds: with --sample-hyperparameters, repetition k has seed k: use --repetitions")
     import krazy_gym  # noqa: F401  (registers the ids)
 
     try:
-        result = run_experiment(
-            BUDGETS[args.budget],
-            args.out,
-            envs={env: env for env in args.envs},
-            algos=args.algos,
-            seeds=args.seeds,
-            workers=args.workers,
-            max_evaluations=args.max_evaluations,
-            threads=args.threads or None,
-            estimate_full_scale=args.budget != "tiny",
-        )
+        if args.sample_hyperparameters is not None:
+            result = _run_sampled(parser, args)
+        else:
+            result = run_experiment(
+                BUDGETS[args.budget],
+                args.out,
+                envs={env: env for env in args.envs},
+                algos=args.algos,
+                seeds=args.seeds,
+                workers=args.workers,
+                max_evaluations=args.max_evaluations,
+                threads=args.threads or None,
+                estimate_full_scale=args.budget != "tiny",
+            )
     except ExperimentFileError as error:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -1,4 +1,5 @@
-"""``--optimize`` on a real database: two worker processes of ``python -m sb3_meta.zoo`` share one SQLite study."""
+"""``--optimize`` on a real database: two worker processes of ``python -m sb3_meta.zoo`` share one study, on SQLite
+and (when ``SB3_META_TEST_POSTGRES_URL`` is set, as ``.ci/run`` does) on PostgreSQL."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import math
 import os
 import subprocess
 import sys
+import uuid
 from pathlib import Path
 
 import pytest
@@ -17,14 +19,15 @@ optuna = pytest.importorskip("optuna")
 from sb3_meta import RL2  # noqa: E402
 from sb3_meta.zoo import launcher  # noqa: E402
 
-# an SQLAlchemy URL, e.g. postgresql+pg8000://postgres@127.0.0.1:5432/optuna (the database gets a study "zoo")
+# an SQLAlchemy URL, e.g. postgresql://user:password@127.0.0.1:5432/database (psycopg, from the zoo extra); the
+# tests add studies of their own names to that database
 POSTGRES_URL = "SB3_META_TEST_POSTGRES_URL"
 TINY = ["n_envs:2", "n_steps:32", "batch_size:64", "policy_kwargs:dict(lstm_hidden_size=8, net_arch=[8])"]
 
 
-def worker(storage: str, folder: Path, seed: int) -> subprocess.Popen:
+def worker(storage: str, folder: Path, seed: int, study: str) -> subprocess.Popen:
     argv = ["-m", "sb3_meta.zoo", "train", "--algo", "rl2", "--env", "KrazyWorld-v0", "-n", "128", "--optimize"]
-    argv += ["--storage", storage, "--study-name", "zoo", "--n-trials", "1", "--sampler", "random", "--pruner", "none"]
+    argv += ["--storage", storage, "--study-name", study, "--n-trials", "1", "--sampler", "random", "--pruner", "none"]
     argv += ["--n-evaluations", "1", "--eval-episodes", "2", "--no-optim-plots", "--seed", str(seed)]
     argv += ["-f", str(folder), "--verbose", "0", "--num-threads", "1", "-params", *TINY]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -33,13 +36,13 @@ def worker(storage: str, folder: Path, seed: int) -> subprocess.Popen:
     )
 
 
-def run_two_workers(storage: str, folder: Path) -> optuna.Study:
+def run_two_workers(storage: str, folder: Path, study_name: str = "zoo") -> optuna.Study:
     """Two workers started together on ``storage``; each must finish its trial into the shared study."""
-    workers = [worker(storage, folder / f"worker{seed}", seed) for seed in (1, 2)]
+    workers = [worker(storage, folder / f"worker{seed}", seed, study_name) for seed in (1, 2)]
     outputs = [process.communicate(timeout=240)[0] for process in workers]
     for process, output in zip(workers, outputs, strict=True):
         assert process.returncode == 0, output[-3000:]
-    study = optuna.load_study(study_name="zoo", storage=storage)
+    study = optuna.load_study(study_name=study_name, storage=storage)
     trials = study.get_trials(states=[optuna.trial.TrialState.COMPLETE])
     assert len(trials) == 2  # one per worker
     assert trials[0].params != trials[1].params  # each worker sampled its own (seeded) trial
@@ -48,9 +51,9 @@ def run_two_workers(storage: str, folder: Path) -> optuna.Study:
     return study
 
 
-@pytest.mark.skipif(not os.environ.get(POSTGRES_URL), reason=f"set {POSTGRES_URL} to an empty PostgreSQL database")
+@pytest.mark.skipif(not os.environ.get(POSTGRES_URL), reason=f"set {POSTGRES_URL} to a PostgreSQL database")
 def test_two_workers_share_one_postgresql_study(tmp_path: Path) -> None:
-    run_two_workers(os.environ[POSTGRES_URL], tmp_path)
+    run_two_workers(os.environ[POSTGRES_URL], tmp_path, f"zoo-{uuid.uuid4().hex[:8]}")
 
 
 def test_two_workers_share_one_sqlite_study(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
