@@ -28,8 +28,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from sb3_meta.experiments.budgets import ALGORITHMS
 
 #: the paper's ranges (Appendix B), used by ``--sample-hyperparameters`` without a file
@@ -176,6 +174,8 @@ def load_ranges(path: Path | str, algos: list[str] | None = None) -> Ranges:
     :param algos: algorithms that must have ranges in the file (the ones about to run)
     :raises ValueError: naming the file, the algorithm and the entry at fault
     """
+    import yaml  # PyYAML comes with the zoo extra, as Optuna does
+
     path = Path(path)
     try:
         data = yaml.safe_load(path.read_text())
