@@ -314,8 +314,12 @@ def _run_trial(
         rows = run.rows()  # as its CSV holds them
         trial.set_user_attr("rows", rows)
         study.tell(trial, rows[-1]["adapted_return"], skip_if_finished=True)
-        params = ", ".join(f"{name}={value:.4g}" for name, value in trial.params.items())
+        params = ", ".join(f"{name}={_short(value)}" for name, value in trial.params.items())
         log(f"[{run.label}] reported to {pair.study_name}: return {rows[-1]['adapted_return']:.3f} ({params})")
+
+
+def _short(value: Any) -> str:
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
 def _work(job: _Job, log: Log = print) -> None:

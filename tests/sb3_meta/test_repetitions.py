@@ -41,6 +41,7 @@ maml:
   gamma: [0.9, 1.0]
   max_grad_norm: {low: 0.1, high: 10.0, log: true}
   meta_steps: [1, 3]
+  normalize_advantage: {choices: [true, false]}
 rl2:
   gamma: [0.9, 1.0]
   n_epochs: [1, 3]
@@ -122,8 +123,13 @@ def test_sampler_draws_uniformly_and_by_trial_number() -> None:
         study = optuna.create_study(sampler=RepetitionSampler())
         return [study.ask(distributions).params for _ in range(count)]
 
-    first, second = draws(400), draws(400)
-    assert first == second  # trial k draws the same values in any worker
+    first = draws(400)
+    # two workers, each with its own sampler, taking turns on one study: trial k still draws what it drew alone
+    storage = optuna.storages.InMemoryStorage()
+    workers = [optuna.create_study(storage=storage, study_name="shared", sampler=RepetitionSampler())]
+    workers.append(optuna.load_study(storage=storage, study_name="shared", sampler=RepetitionSampler()))
+    shared = [workers[number % 2].ask(distributions).params for number in range(400)]
+    assert shared == first
     assert len({params["x"] for params in first}) == 400  # no two trials alike
     x = np.array([params["x"] for params in first])
     assert 0.9 <= x.min() < 0.905 and 0.995 < x.max() <= 1.0
@@ -153,6 +159,7 @@ def test_repetitions_train_with_their_sampled_hyperparameters(tmp_path: Path, ra
             assert getattr(model, steps) == trial.params[steps]
             if algo == "maml":
                 assert model.max_grad_norm == pytest.approx(trial.params["max_grad_norm"])
+                assert model.normalize_advantage == trial.params["normalize_advantage"]
             rows = read_rows(folder / "evaluations.csv", EVALUATION_COLUMNS)
             assert trial.value == pytest.approx(rows[-1]["adapted_return"], abs=1e-5)  # the final return
             assert [row["env_steps"] for row in rows] == TINY.schedule(algo)
