@@ -30,7 +30,7 @@ from sb3_meta.experiments.budgets import FAMILIES, Budget
 from sb3_meta.experiments.experiment import ExperimentResult, _set_threads, random_agent_rows, summary_markdown
 from sb3_meta.experiments.figures import LABELS, make_figures
 from sb3_meta.experiments.hyperparameters import Ranges, load_ranges
-from sb3_meta.experiments.protocol import EnvSpec, Log, Run
+from sb3_meta.experiments.protocol import EnvSpec, Log, Run, run_folder
 from sb3_meta.experiments.results import (
     EVALUATION_COLUMNS,
     ExperimentFileError,
@@ -136,7 +136,8 @@ def with_hyperparameters(budget: Budget, algo: str, params: Mapping[str, Any]) -
 
 
 def repetition_folder(out: Path, env_name: str, algo: str, number: int) -> Path:
-    return out / "repetitions" / env_name / algo / f"trial_{number}"
+    """Where repetition ``number`` lives: the folder of a :class:`Run` of seed ``number`` in ``out/repetitions``."""
+    return run_folder(out / "repetitions", env_name, algo, number)
 
 
 class Repetition(Run):
@@ -147,11 +148,7 @@ class Repetition(Run):
     def __init__(
         self, env: EnvSpec, env_name: str, algo: str, number: int, budget: Budget, out: Path, study: dict[str, Any]
     ) -> None:
-        super().__init__(env, env_name, algo, number, budget, out)
-        self.folder = repetition_folder(out, env_name, algo, number)
-        self.state_path = self.folder / "run.json"
-        self.csv_path = self.folder / "evaluations.csv"
-        self.checkpoint = self.folder / "model.zip"
+        super().__init__(env, env_name, algo, number, budget, out / "repetitions")
         self.config["study"] = {**study, "trial": number}
 
     @property
@@ -229,7 +226,7 @@ def _local_repetitions(out: Path, pair: Pair) -> dict[int, dict[str, Any]]:
     :class:`ExperimentFileError`."""
     found: dict[int, dict[str, Any]] = {}
     folder = repetition_folder(out, pair.env_name, pair.algo, 0).parent
-    for path in sorted(folder.glob("trial_*/run.json")):
+    for path in sorted(folder.glob("seed_*/run.json")):
         state = read_json(path) or {}
         study = state.get("config", {}).get("study", {}) if isinstance(state.get("config"), dict) else {}
         if study.get("name") != pair.study_name or study.get("uid") != pair.uid:

@@ -264,7 +264,8 @@ def two_workers_share_one_study(tmp_path: Path, ranges: Path, storage: str) -> N
     complete = study.get_trials(states=[optuna.trial.TrialState.COMPLETE])
     assert [trial.number for trial in complete] == [0, 1, 2]  # exactly the repetitions asked, none twice
     assert len({trial.params["gamma"] for trial in complete}) == 3
-    ran = [{int(path.name.split("_")[1]) for path in out.glob("repetitions/*/*/trial_*")} for out in outs]
+    folders = [repetition_folder(out, "KrazyWorld-v0", "maml", 0).parent for out in outs]
+    ran = [{int(path.name.split("_")[1]) for path in folder.glob("seed_*")} for folder in folders]
     assert ran[0] | ran[1] == {0, 1, 2} and not ran[0] & ran[1]  # each trial ran on one machine only
     assert {trial.user_attrs["out"] for trial in complete} <= {str(out.resolve()) for out in outs}
     # either machine's results cover every repetition of the study, wherever it ran
