@@ -3,7 +3,9 @@ distributions as plain functions, the inner SGD step and the E-MAML exploration 
 
 Per-task parameters are dicts ``{name: tensor[n_tasks, *shape]}`` over the parameters the inner update moves
 (:func:`adapted_parameter_names`); the others are shared. :func:`task_batched_outputs` runs the policy of every
-task at once with ``torch.func.vmap`` over ``functional_call``. Per-task inner gradients come from one
+task at once: an MLP policy (parameter-free features extractor, ``Linear`` layers and parameter-free activations)
+as batched matrix products over per-task weights, any other policy with ``torch.func.vmap`` over
+``functional_call``. Per-task inner gradients come from one
 ``autograd.grad`` of the *sum* of the per-task losses with respect to the stacked parameters: task ``i``'s loss
 depends only on slice ``i``, so slice ``i`` of that gradient is task ``i``'s own gradient.
 """
@@ -12,11 +14,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import cast
 
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.preprocessing import preprocess_obs
+from stable_baselines3.common.torch_layers import MlpExtractor
 from torch import nn
 from torch.func import functional_call, vmap
 
@@ -59,6 +64,8 @@ class PolicyOutputs(nn.Module):
         self.gaussian = isinstance(policy.action_space, spaces.Box)
         if self.gaussian:
             self.log_std = policy.log_std
+        # The layers of the batched-matmul path of task_batched_outputs, or None: the policy takes the vmap path.
+        self.mlp_layers = _mlp_layers(self)
 
     def forward(self, observation: Observation) -> dict[str, th.Tensor]:
         features = preprocess_obs(observation, self.observation_space, normalize_images=self.normalize_images)
@@ -83,10 +90,125 @@ def task_batched_outputs(
     :return: outputs ``[n_tasks, batch, ...]``
     """
 
+    if module.mlp_layers is not None:
+        return _batched_mlp_outputs(module, module.mlp_layers, adapted, shared, observation)
+    return vmapped_outputs(module, adapted, shared, observation)
+
+
+def vmapped_outputs(
+    module: PolicyOutputs, adapted: Parameters, shared: Parameters, observation: Observation
+) -> dict[str, th.Tensor]:
+    """:func:`task_batched_outputs` for any policy: ``vmap`` over ``functional_call``, one task per slice."""
+
     def one_task(task_params: Parameters, task_obs: Observation) -> dict[str, th.Tensor]:
         return functional_call(module, (task_params, shared), (task_obs,))
 
     return vmap(one_task)(adapted, observation)
+
+
+# A layer of an MLP chain: the parameter-name prefix of an ``nn.Linear`` (``prefix + "weight"``), or ``None`` for
+# a module without parameters (an activation).
+Layer = tuple[str | None, nn.Module]
+
+
+def _chain(module: nn.Module, prefix: str) -> list[Layer] | None:
+    """``module`` as the layers it runs in order, if it is a ``Linear`` or a ``Sequential`` of them and of
+    parameter-free modules; ``None`` otherwise."""
+    if isinstance(module, nn.Linear):
+        return [(prefix, module)]
+    if isinstance(module, nn.Sequential):
+        layers: list[Layer] = []
+        for name, child in module.named_children():
+            sub = _chain(child, f"{prefix}{name}.")
+            if sub is None:
+                return None
+            layers += sub
+        return layers
+    if next(module.parameters(), None) is None:
+        return [(None, module)]
+    return None
+
+
+@dataclass(frozen=True)
+class MLPLayers:
+    """The actor's and the critic's layers after a parameter-free features extractor (SB3's ``MlpPolicy``)."""
+
+    actor: list[Layer]
+    critic: list[Layer]
+
+
+def _mlp_layers(module: PolicyOutputs) -> MLPLayers | None:
+    extractors = [module.features_extractor]
+    if not module.share_features_extractor:
+        extractors.append(module.vf_features_extractor)
+    if any(next(extractor.parameters(), None) is not None for extractor in extractors):
+        return None
+    mlp = module.mlp_extractor
+    if not isinstance(mlp, MlpExtractor):
+        return None
+    if (
+        type(mlp).forward_actor is not MlpExtractor.forward_actor
+        or type(mlp).forward_critic is not MlpExtractor.forward_critic
+    ):
+        return None
+    actor = _chain(mlp.policy_net, "mlp_extractor.policy_net.")
+    critic = _chain(mlp.value_net, "mlp_extractor.value_net.")
+    action = _chain(module.action_net, "action_net.")
+    value = _chain(module.value_net, "value_net.")
+    if actor is None or critic is None or action is None or value is None:
+        return None
+    return MLPLayers(actor=actor + action, critic=critic + value)
+
+
+def _run_layers(layers: list[Layer], x: th.Tensor, adapted: Parameters, shared: Parameters) -> th.Tensor:
+    """``x`` ``[n_tasks, batch, d]`` through the layers, per-task weights ``[n_tasks, out, in]`` by batched matmul."""
+    n_tasks, batch = x.shape[:2]
+    for prefix, layer in layers:
+        if prefix is None:  # parameter-free: run on the flat batch, so any module taking [N, d] works
+            x = layer(x.reshape(n_tasks * batch, -1)).reshape(n_tasks, batch, -1)
+            continue
+        linear = cast(nn.Linear, layer)
+        weight, bias = prefix + "weight", prefix + "bias"
+        if weight in adapted and bias in adapted:
+            x = th.baddbmm(adapted[bias].unsqueeze(1), x, adapted[weight].transpose(1, 2))
+        elif weight not in adapted and bias not in adapted:  # shared by every task (the critic): one linear map
+            shared_bias = None if linear.bias is None else shared.get(bias, linear.bias)
+            x = nn.functional.linear(x, shared.get(weight, linear.weight), shared_bias)
+        else:
+            if weight in adapted:
+                x = th.bmm(x, adapted[weight].transpose(1, 2))
+            else:
+                x = nn.functional.linear(x, shared.get(weight, linear.weight))
+            if bias in adapted:
+                x = x + adapted[bias].unsqueeze(1)
+            elif linear.bias is not None:
+                x = x + shared.get(bias, linear.bias)
+    return x
+
+
+def _batched_mlp_outputs(
+    module: PolicyOutputs, layers: MLPLayers, adapted: Parameters, shared: Parameters, observation: Observation
+) -> dict[str, th.Tensor]:
+    """:meth:`PolicyOutputs.forward` of every task under its own parameters, without ``vmap``."""
+    first = next(iter(observation.values())) if isinstance(observation, dict) else observation
+    n_tasks, batch = first.shape[:2]
+    if isinstance(observation, dict):
+        flat: Observation = {
+            key: value.reshape(n_tasks * batch, *value.shape[2:]) for key, value in observation.items()
+        }
+    else:
+        flat = observation.reshape(n_tasks * batch, *observation.shape[2:])
+    features = preprocess_obs(flat, module.observation_space, normalize_images=module.normalize_images)
+    pi_features = module.features_extractor(features)
+    out = {"action": _run_layers(layers.actor, pi_features.reshape(n_tasks, batch, -1), adapted, shared)}
+    if module.gaussian:
+        log_std = adapted["log_std"].unsqueeze(1) if "log_std" in adapted else shared.get("log_std", module.log_std)
+        out["log_std"] = log_std.expand_as(out["action"])
+    if module.with_values:
+        vf_features = pi_features if module.share_features_extractor else module.vf_features_extractor(features)
+        value = _run_layers(layers.critic, vf_features.reshape(n_tasks, batch, -1), adapted, shared)
+        out["value"] = value.squeeze(-1)
+    return out
 
 
 def stack_for_tasks(params: Parameters, n_tasks: int) -> Parameters:
@@ -166,6 +288,23 @@ class ActionDistribution:
             return logits
         noise = th.randn(logits.shape, generator=generator, device=logits.device)
         return logits + noise * outputs["log_std"].exp()
+
+    def sample_with_log_prob(
+        self, outputs: dict[str, th.Tensor], generator: th.Generator | None, deterministic: bool = False
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """:meth:`sample` and :meth:`log_prob` of what it drew: the same draws and values, fewer operations for
+        ``Discrete`` actions (the sampling loop's case)."""
+        if not isinstance(self.action_space, spaces.Discrete):
+            actions = self.sample(outputs, generator, deterministic)
+            return actions, self.log_prob(outputs, actions)
+        logits = outputs["action"]
+        flat = logits.reshape(-1, logits.shape[-1])
+        if deterministic:
+            picks = flat.argmax(-1, keepdim=True)
+        else:
+            picks = th.multinomial(th.softmax(flat, dim=-1), 1, generator=generator)
+        log_prob = th.log_softmax(flat, dim=-1).gather(-1, picks)
+        return picks.reshape(logits.shape[:-1]), log_prob.reshape(logits.shape[:-1])
 
 
 def inner_sgd_step(

@@ -1,18 +1,30 @@
-"""End-to-end meta-training speed of EMAML against SB3's PPO on the same env, in one run.
+"""Meta-training speed: EMAML against SB3's PPO on the same env, and the README's code with and without a thread
+setting, each measured in one run.
 
-    python -m sb3_meta.maml.benchmark                      # KrazyWorld-v0, 32 tasks x 500 steps, 1 inner step
+    python -m sb3_meta.maml.benchmark                      # both regimes, once
     python -m sb3_meta.maml.benchmark --repeats 3          # medians of three runs of each
+    python -m sb3_meta.maml.benchmark --regimes ppo        # only EMAML vs PPO
 
-EMAML's env steps per second count pre- and post-update sampling, as ``num_timesteps`` does; the time split
-is summed over the timed meta-iterations (one warm-up iteration is not timed). PPO runs with SB3's default
+``ppo``: EMAML on KrazyWorld-v0 (32 tasks x 500 steps, 1 inner step) against PPO with SB3's default
 hyperparameters and ``MlpPolicy`` on the same batched env with the same number of parallel envs
-(``n_tasks * envs_per_task``); its rate is ``num_timesteps`` over the whole ``learn()``.
+(``n_tasks * envs_per_task``), both with ``--threads`` torch threads (the caller's count restored after each).
+EMAML's env steps count pre- and post-update sampling, as ``num_timesteps`` does; the time split is summed over
+the timed meta-iterations (one warm-up iteration is not timed); PPO's rate is ``num_timesteps`` over the whole
+``learn()``. Rates are given per wall-clock second and per CPU-second of the process (less sensitive to other
+jobs on a shared machine); the ratio is reported for both.
+
+``threads``: the root README's code block (EMAML and ERL2 on KrazyWorld-v0: ``learn``, ``held_out_tasks``,
+``adapt``, ``estimate_meta_gradient``, ``evaluate_meta_policy``), at ``--readme-timesteps`` env steps per
+``learn``, in fresh processes: as written (torch's default thread count) and with ``torch.set_num_threads(1)``
+first, alternating; the figure is the ratio of their median wall-clock times.
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import subprocess
+import sys
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -22,6 +34,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_meta.common.env_util import make_task_vec_env
+from sb3_meta.common.threads import torch_threads
 from sb3_meta.maml.emaml import EMAML
 
 SPLIT = ("sampling", "inner_update", "meta_update")
@@ -39,7 +52,13 @@ class _SumWriter(KVWriter):
 
 
 def time_emaml(
-    env_id: str, n_tasks: int, n_steps_per_task: int, envs_per_task: int, iterations: int, seed: int
+    env_id: str,
+    n_tasks: int,
+    n_steps_per_task: int,
+    envs_per_task: int,
+    iterations: int,
+    seed: int,
+    threads: int | None = None,
 ) -> dict[str, float]:
     model = EMAML(
         "MlpPolicy",
@@ -50,48 +69,77 @@ def time_emaml(
         inner_steps=1,
         eval_freq=0,
         seed=seed,
+        n_threads=threads,
     )
     per_iteration = n_tasks * (n_steps_per_task // envs_per_task) * envs_per_task * 2
     model.learn(per_iteration)  # warm-up, not timed
     writer = _SumWriter()
     model.set_logger(Logger(folder=None, output_formats=[writer]))
-    start_steps, start = model.num_timesteps, time.perf_counter()
+    start_steps, start, cpu_start = model.num_timesteps, time.perf_counter(), time.process_time()
     model.learn(iterations * per_iteration, reset_num_timesteps=False)
-    elapsed = time.perf_counter() - start
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     steps = model.num_timesteps - start_steps
-    result = {"steps": float(steps), "seconds": elapsed, "steps_per_s": steps / elapsed}
+    result = {"steps": float(steps), "seconds": elapsed, "steps_per_s": steps / elapsed, "steps_per_cpu_s": steps / cpu}
     result.update({f"{key}_s": writer.totals[key] for key in SPLIT})
     result["other_s"] = elapsed - sum(writer.totals.values())
     return result
 
 
 def time_ppo(
-    env_id: str, n_envs: int, timesteps: int | None, seed: int, n_steps: int | None = None
+    env_id: str,
+    n_envs: int,
+    timesteps: int | None,
+    seed: int,
+    n_steps: int | None = None,
+    threads: int | None = None,
 ) -> dict[str, float]:
     venv = make_task_vec_env(env_id, n_envs, seed=seed)
     kwargs: dict[str, Any] = {} if n_steps is None else {"n_steps": n_steps, "batch_size": n_steps * n_envs}
     model = PPO("MlpPolicy", venv, seed=seed, **kwargs)
     timesteps = model.n_steps * n_envs if timesteps is None else timesteps
-    start = time.perf_counter()
-    model.learn(timesteps)
-    elapsed = time.perf_counter() - start
-    return {"steps": float(model.num_timesteps), "seconds": elapsed, "steps_per_s": model.num_timesteps / elapsed}
+    with torch_threads(threads):
+        start, cpu_start = time.perf_counter(), time.process_time()
+        model.learn(timesteps)
+        elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+    steps = float(model.num_timesteps)
+    return {"steps": steps, "seconds": elapsed, "steps_per_s": steps / elapsed, "steps_per_cpu_s": steps / cpu}
 
 
-def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--env", default="KrazyWorld-v0")
-    parser.add_argument("--n-tasks", type=int, default=32)
-    parser.add_argument("--n-steps-per-task", type=int, default=500)
-    parser.add_argument("--envs-per-task", type=int, default=4)
-    parser.add_argument("--iterations", type=int, default=5, help="timed EMAML meta-iterations")
-    parser.add_argument("--ppo-timesteps", type=int, default=None, help="default: one full PPO rollout")
-    parser.add_argument("--ppo-n-steps", type=int, default=None, help="only to shrink the test run")
-    parser.add_argument("--repeats", type=int, default=1)
-    parser.add_argument("--threads", type=int, default=1, help="torch threads, for both algorithms")
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
-    th.set_num_threads(args.threads)
+README_BLOCK = """
+from sb3_meta import EMAML, ERL2, evaluate_meta_policy
+
+model = EMAML("MlpPolicy", "KrazyWorld-v0", seed=0)
+model.learn(total_timesteps=TIMESTEPS)
+tasks = model.held_out_tasks()
+adapted = model.adapt(tasks[0])
+grad = model.estimate_meta_gradient()
+report = evaluate_meta_policy(model, tasks)
+
+rl2 = ERL2("MlpLstmPolicy", "KrazyWorld-v0", episodes_per_trial=5, explore_episodes=3, seed=0)
+rl2.learn(total_timesteps=TIMESTEPS // 16)
+report = evaluate_meta_policy(rl2, tasks)
+"""
+
+
+def time_readme_block(timesteps: int, one_thread: bool) -> float:
+    """Wall-clock seconds of the README's code block (``learn`` at ``timesteps`` for EMAML, a 16th of it for the
+    slower ERL2) in a fresh process, as written or after ``torch.set_num_threads(1)``; imports not timed."""
+    setting = "torch.set_num_threads(1)\n" if one_thread else ""
+    code = (
+        "import time, torch\nimport sb3_meta\n"
+        + setting
+        + "start = time.perf_counter()\n"
+        + README_BLOCK.replace("TIMESTEPS", str(timesteps))
+        + "print('seconds', time.perf_counter() - start)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    lines = [line for line in result.stdout.splitlines() if line.startswith("seconds ")]
+    if result.returncode != 0 or not lines:
+        raise RuntimeError(f"the README block failed: {result.stderr[-2000:]}")
+    return float(lines[-1].split()[1])
+
+
+def _ppo_regime(args: argparse.Namespace) -> dict[str, Any]:
     n_envs = args.n_tasks * args.envs_per_task
     print(
         f"{args.env}: EMAML {args.n_tasks} tasks x {args.n_steps_per_task} steps ({args.envs_per_task} envs per task, "
@@ -100,25 +148,82 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     emaml_runs, ppo_runs = [], []
     for repeat in range(args.repeats):
         emaml = time_emaml(
-            args.env, args.n_tasks, args.n_steps_per_task, args.envs_per_task, args.iterations, args.seed + repeat
+            args.env,
+            args.n_tasks,
+            args.n_steps_per_task,
+            args.envs_per_task,
+            args.iterations,
+            args.seed + repeat,
+            args.threads,
         )
         split = ", ".join(f"{key} {emaml[f'{key}_s'] / emaml['seconds']:.0%}" for key in (*SPLIT, "other"))
-        print(f"  EMAML run {repeat + 1}: {emaml['steps_per_s']:,.0f} env steps/s ({split})")
-        ppo = time_ppo(args.env, n_envs, args.ppo_timesteps, args.seed + repeat, args.ppo_n_steps)
-        print(f"  PPO   run {repeat + 1}: {ppo['steps_per_s']:,.0f} env steps/s ({ppo['steps']:.0f} steps)")
+        print(
+            f"  EMAML run {repeat + 1}: {emaml['steps_per_s']:,.0f} env steps/s, "
+            f"{emaml['steps_per_cpu_s']:,.0f} per CPU-s ({split})"
+        )
+        ppo = time_ppo(args.env, n_envs, args.ppo_timesteps, args.seed + repeat, args.ppo_n_steps, args.threads)
+        print(
+            f"  PPO   run {repeat + 1}: {ppo['steps_per_s']:,.0f} env steps/s, "
+            f"{ppo['steps_per_cpu_s']:,.0f} per CPU-s ({ppo['steps']:.0f} steps)"
+        )
         emaml_runs.append(emaml)
         ppo_runs.append(ppo)
-    result: dict[str, Any] = {
-        "emaml_steps_per_s": statistics.median(run["steps_per_s"] for run in emaml_runs),
-        "ppo_steps_per_s": statistics.median(run["steps_per_s"] for run in ppo_runs),
-        "emaml_runs": emaml_runs,
-        "ppo_runs": ppo_runs,
-    }
+    result: dict[str, Any] = {"emaml_runs": emaml_runs, "ppo_runs": ppo_runs}
+    for key in ("steps_per_s", "steps_per_cpu_s"):
+        result[f"emaml_{key}"] = statistics.median(run[key] for run in emaml_runs)
+        result[f"ppo_{key}"] = statistics.median(run[key] for run in ppo_runs)
     result["ratio"] = result["emaml_steps_per_s"] / result["ppo_steps_per_s"]
+    result["cpu_ratio"] = result["emaml_steps_per_cpu_s"] / result["ppo_steps_per_cpu_s"]
     print(
         f"median: EMAML {result['emaml_steps_per_s']:,.0f} env steps/s, PPO {result['ppo_steps_per_s']:,.0f} "
-        f"env steps/s, ratio {result['ratio']:.2f}x"
+        f"env steps/s, ratio {result['ratio']:.2f}x; per CPU-second {result['emaml_steps_per_cpu_s']:,.0f} vs "
+        f"{result['ppo_steps_per_cpu_s']:,.0f}, ratio {result['cpu_ratio']:.2f}x"
     )
+    return result
+
+
+def _threads_regime(args: argparse.Namespace) -> dict[str, Any]:
+    print(
+        f"README code block (EMAML learn {args.readme_timesteps:,}, ERL2 learn {args.readme_timesteps // 16:,} env "
+        f"steps), fresh processes: as written (torch's {th.get_num_threads()} threads) vs torch.set_num_threads(1)"
+    )
+    runs: dict[str, list[float]] = {"as_written": [], "one_thread": []}
+    for repeat in range(args.repeats):
+        order = ("as_written", "one_thread") if repeat % 2 == 0 else ("one_thread", "as_written")
+        for variant in order:
+            seconds = time_readme_block(args.readme_timesteps, one_thread=variant == "one_thread")
+            runs[variant].append(seconds)
+            print(f"  run {repeat + 1} {variant:<10}: {seconds:.1f} s", flush=True)
+    result: dict[str, Any] = {f"{variant}_runs": seconds for variant, seconds in runs.items()}
+    result.update({f"{variant}_s": statistics.median(seconds) for variant, seconds in runs.items()})
+    result["slowdown"] = result["as_written_s"] / result["one_thread_s"]
+    print(
+        f"median: as written {result['as_written_s']:.1f} s, one thread {result['one_thread_s']:.1f} s, "
+        f"as written / one thread {result['slowdown']:.2f}x"
+    )
+    return result
+
+
+def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--regimes", nargs="+", choices=["ppo", "threads"], default=["ppo", "threads"])
+    parser.add_argument("--env", default="KrazyWorld-v0")
+    parser.add_argument("--n-tasks", type=int, default=32)
+    parser.add_argument("--n-steps-per-task", type=int, default=500)
+    parser.add_argument("--envs-per-task", type=int, default=4)
+    parser.add_argument("--iterations", type=int, default=5, help="timed EMAML meta-iterations")
+    parser.add_argument("--ppo-timesteps", type=int, default=None, help="default: one full PPO rollout")
+    parser.add_argument("--ppo-n-steps", type=int, default=None, help="only to shrink the test run")
+    parser.add_argument("--readme-timesteps", type=int, default=64_000, help="EMAML's learn() in the README block")
+    parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads for EMAML and PPO (ppo regime)")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    result: dict[str, Any] = {}
+    if "ppo" in args.regimes:
+        result.update(_ppo_regime(args))
+    if "threads" in args.regimes:
+        result["threads"] = _threads_regime(args)
     return result
 
 

@@ -25,6 +25,7 @@ from sb3_meta.common.functional import (
     PolicyOutputs,
     adapted_parameter_names,
 )
+from sb3_meta.common.threads import check_thread_count, with_training_threads
 from sb3_meta.maml.callbacks import MAMLEvalCallback
 from sb3_meta.maml.meta_gradient import MetaGradientMixin
 from sb3_meta.maml.objective import (
@@ -93,6 +94,10 @@ class MAML(MetaGradientMixin, BaseAlgorithm):
     :param verbose: 0 none, 1 training information, 2 debug
     :param seed: seed of the pseudo-random generators
     :param device: torch device
+    :param n_threads: torch intra-op threads during ``learn()``, ``adapt()``, ``estimate_meta_gradient()`` and
+        the evaluation; the caller's count is restored afterwards. ``None``: 1 on CPU for a policy under a
+        million parameters (more threads only slow these small networks down), torch's setting otherwise
+        (see :mod:`sb3_meta.common.threads`)
     :param _init_setup_model: build the networks on construction
     """
 
@@ -138,8 +143,11 @@ class MAML(MetaGradientMixin, BaseAlgorithm):
         verbose: int = 0,
         seed: int | None = None,
         device: th.device | str = "auto",
+        n_threads: int | None = None,
         _init_setup_model: bool = True,
     ) -> None:
+        check_thread_count(n_threads)
+        self.n_threads = n_threads
         self.n_tasks = n_tasks
         self.n_steps_per_task = n_steps_per_task
         self.envs_per_task = envs_per_task
@@ -296,6 +304,7 @@ class MAML(MetaGradientMixin, BaseAlgorithm):
         self._n_updates += self.meta_steps
         return logs
 
+    @with_training_threads
     def learn(
         self: SelfMAML,
         total_timesteps: int,
@@ -353,7 +362,9 @@ class MAML(MetaGradientMixin, BaseAlgorithm):
         callback.update_locals(frame)
         if not callback.on_step():
             return False
-        self._update_info_buffer(frame["infos"], frame["dones"])
+        # SB3 reads an info's "episode" and "is_success" at episode ends only (Monitor): pass just those infos.
+        ended = np.flatnonzero(frame["dones"])
+        self._update_info_buffer([frame["infos"][j] for j in ended], frame["dones"][ended])
         return True
 
     def _record_iteration(self, data: MetaBatch, logs: dict[str, float]) -> None:

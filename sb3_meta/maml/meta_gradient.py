@@ -21,6 +21,7 @@ from sb3_meta.common.functional import (
     stack_for_tasks,
     task_batched_outputs,
 )
+from sb3_meta.common.threads import with_training_threads
 from sb3_meta.maml.meta_env import MetaEnvMixin
 from sb3_meta.maml.objective import AdvantageEstimator, MetaBatch, TaskBatch, policy_gradient_surrogate
 from sb3_meta.maml.sampling import StepHook, TaskSampler
@@ -178,6 +179,7 @@ class MetaGradientMixin(MetaEnvMixin):
 
     # -------------------------------------------------------------------------------------- public API
 
+    @with_training_threads
     def estimate_meta_gradient(self) -> th.Tensor:
         """One meta-gradient estimate at the current θ, from a fresh meta-batch, without stepping.
 
@@ -195,6 +197,7 @@ class MetaGradientMixin(MetaEnvMixin):
         grads = th.autograd.grad(loss, params, allow_unused=True, materialize_grads=True)
         return -th.cat([g.reshape(-1) for g in grads]).detach()
 
+    @with_training_threads
     def adapt(self, task: Any, seed: int | None = None) -> ActorCriticPolicy:
         """Run the inner update on ``task`` (fresh pre-update sampling, ``inner_steps`` steps).
 
@@ -215,6 +218,7 @@ class MetaGradientMixin(MetaEnvMixin):
         policy.set_training_mode(False)
         return policy
 
+    @with_training_threads
     def _evaluate_meta_policy(self, tasks: list[Any], deterministic: bool = False) -> MetaEvalReport:
         """The paper's test protocol (Appendix C): per task one inner step from fresh pre-update samples, then a
         post-update batch; returns are mean episode returns, heuristics from the post-update episodes."""

@@ -146,33 +146,36 @@ class TaskSampler:
             raise ValueError(f"{n_tasks} tasks need {n_tasks * self.envs_per_task} sub-envs, the env has {n_envs}")
         set_tasks(venv, tasks, self.envs_per_task)
         obs = venv.reset()
-        action_space = self.distribution.action_space
-        buffers: dict[str, list[Any]] = {key: [] for key in ("obs", "actions", "log_probs", "rewards", "dones")}
-        buffers.update(time_steps=[], values=[])
+        box = self.distribution.action_space if isinstance(self.distribution.action_space, spaces.Box) else None
+        n_steps = self.steps_per_env
+        # Per-step arrays live in numpy until the batch ends (one tensor conversion per batch, not per step).
+        reward_rows = np.zeros((n_envs, n_steps), dtype=np.float32)
+        done_rows = np.zeros((n_envs, n_steps), dtype=bool)
+        time_rows = np.zeros((n_envs, n_steps), dtype=np.int64)
+        observations, actions_per_step, log_probs, values = [], [], [], []
         episode_time = np.zeros(n_envs, dtype=np.int64)
         running_return = np.zeros(n_envs, dtype=np.float64)
         episode_returns: list[list[float]] = [[] for _ in range(n_tasks)]
         episode_stats: list[list[dict[str, Any]]] = [[] for _ in range(n_tasks)]
         obs_tensor = _to_tensor(obs, self.device)
-        for _ in range(self.steps_per_env):
+        for step in range(n_steps):
             outputs = self._forward(obs_tensor, n_tasks, adapted, shared)
-            actions = self.distribution.sample(outputs, generator, deterministic)
+            actions, log_prob = self.distribution.sample_with_log_prob(outputs, generator, deterministic)
             env_actions = actions.cpu().numpy()
-            if isinstance(action_space, spaces.Box):
-                env_actions = np.clip(env_actions, action_space.low, action_space.high)
+            if box is not None:
+                env_actions = np.clip(env_actions, box.low, box.high)
             # The names `new_obs`, `rewards`, `dones`, `infos` are what SB3 callbacks read from the locals.
             new_obs, rewards, dones, infos = venv.step(env_actions)
-            reward_tensor = th.as_tensor(rewards, dtype=th.float32, device=self.device)
+            reward_rows[:, step] = rewards
             if self.bootstrap_gamma is not None:
-                reward_tensor = self._bootstrap(reward_tensor, infos, n_tasks, adapted, shared, self.bootstrap_gamma)
-            buffers["obs"].append(obs_tensor)
-            buffers["actions"].append(actions)
-            buffers["log_probs"].append(self.distribution.log_prob(outputs, actions))
-            buffers["rewards"].append(reward_tensor)
-            buffers["dones"].append(th.as_tensor(dones, device=self.device))
-            buffers["time_steps"].append(th.as_tensor(episode_time.copy(), device=self.device))
+                reward_rows[:, step] += self._bootstrap(infos, n_tasks, adapted, shared, self.bootstrap_gamma)
+            done_rows[:, step] = dones
+            time_rows[:, step] = episode_time
+            observations.append(obs_tensor)
+            actions_per_step.append(actions)
+            log_probs.append(log_prob)
             if "value" in outputs:
-                buffers["values"].append(outputs["value"])
+                values.append(outputs["value"])
             running_return += rewards
             episode_time += 1
             for j in np.flatnonzero(dones):
@@ -187,15 +190,14 @@ class TaskSampler:
             if not episode_returns[i]:  # no episode of the task ended inside the batch: count the cut one
                 rows = slice(i * self.envs_per_task, (i + 1) * self.envs_per_task)
                 episode_returns[i].append(float(running_return[rows].mean()))
-        values = buffers["values"]
         last_values = self._forward(obs_tensor, n_tasks, adapted, shared)["value"] if values else None
         return Rollout(
-            observations=_stack_steps(buffers["obs"], n_tasks),
-            actions=_stack_steps(buffers["actions"], n_tasks),
-            log_probs=_stack_steps(buffers["log_probs"], n_tasks),
-            rewards=th.stack(buffers["rewards"], dim=1),
-            dones=th.stack(buffers["dones"], dim=1),
-            time_steps=th.stack(buffers["time_steps"], dim=1),
+            observations=_stack_steps(observations, n_tasks),
+            actions=_stack_steps(actions_per_step, n_tasks),
+            log_probs=_stack_steps(log_probs, n_tasks),
+            rewards=th.as_tensor(reward_rows, device=self.device),
+            dones=th.as_tensor(done_rows, device=self.device),
+            time_steps=th.as_tensor(time_rows, device=self.device),
             values=th.stack(values, dim=1) if values else None,
             last_values=last_values,
             episode_returns=episode_returns,
@@ -204,16 +206,16 @@ class TaskSampler:
 
     def _bootstrap(
         self,
-        rewards: th.Tensor,
         infos: list[dict[str, Any]],
         n_tasks: int,
         adapted: Parameters | None,
         shared: Parameters,
         gamma: float,
-    ) -> th.Tensor:
+    ) -> np.ndarray | float:
+        """``γ V(s_T)`` for the sub-envs truncated by a time limit at this step, 0 for the others."""
         truncated = [j for j, info in enumerate(infos) if info.get("TimeLimit.truncated", False)]
         if not truncated or "terminal_observation" not in infos[truncated[0]]:
-            return rewards
+            return 0.0
         # One forward over every sub-env's terminal observation slot, so each task keeps its own parameters.
         first = infos[truncated[0]]["terminal_observation"]
         if isinstance(first, dict):
@@ -226,6 +228,6 @@ class TaskSampler:
             for j in truncated:
                 batch[j] = infos[j]["terminal_observation"]
         terminal_values = self._forward(_to_tensor(batch, self.device), n_tasks, adapted, shared)["value"]
-        rewards = rewards.clone()
-        rewards[truncated] += gamma * terminal_values[truncated]
-        return rewards
+        bonus = np.zeros(len(infos), dtype=np.float32)
+        bonus[truncated] = gamma * terminal_values[truncated].cpu().numpy()
+        return bonus

@@ -23,6 +23,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 
 from sb3_meta.common.evaluation import MetaEvalReport
+from sb3_meta.common.threads import check_thread_count, with_training_threads
 from sb3_meta.common.wrappers import (
     VecExploreRewardMask,
     make_trial_vec_env,
@@ -104,6 +105,9 @@ class RL2(RecurrentPPO):
     :param verbose: 0 silent, 1 info, 2 debug
     :param seed: seed of the random generators (sub-env ``i`` of a built env gets ``seed + i``)
     :param device: torch device
+    :param n_threads: torch intra-op threads during ``learn()`` and the evaluation; the caller's count is
+        restored afterwards. ``None``: 1 on CPU for a policy under a million parameters (more threads only slow
+        these small networks down), torch's setting otherwise (see :mod:`sb3_meta.common.threads`)
     :param _init_setup_model: whether to build the networks now
     """
 
@@ -145,8 +149,11 @@ class RL2(RecurrentPPO):
         verbose: int = 0,
         seed: int | None = None,
         device: th.device | str = "auto",
+        n_threads: int | None = None,
         _init_setup_model: bool = True,
     ) -> None:
+        check_thread_count(n_threads)
+        self.n_threads = n_threads
         self._check_policy(policy)
         self.episodes_per_trial = episodes_per_trial
         self.explore_episodes = explore_episodes
@@ -266,6 +273,7 @@ class RL2(RecurrentPPO):
         self._check_trial_env(self.env)
         self.env = self._with_reward_mask(self.env)
 
+    @with_training_threads
     def learn(
         self: SelfRL2,
         total_timesteps: int,
@@ -325,6 +333,7 @@ class RL2(RecurrentPPO):
             self._eval_envs[n_envs] = self._wrap_env(venv)
         return self._eval_envs[n_envs]
 
+    @with_training_threads
     def _evaluate_meta_policy(
         self, tasks: Sequence[Any], deterministic: bool = False, eval_env: VecEnv | None = None, seed: int | None = None
     ) -> MetaEvalReport:

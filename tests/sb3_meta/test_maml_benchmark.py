@@ -3,17 +3,31 @@
 from __future__ import annotations
 
 import pytest
+import torch as th
 
 from sb3_meta.maml import benchmark
 
 
 def test_benchmark_runs_at_tiny_size(capsys: pytest.CaptureFixture[str]) -> None:
+    threads = th.get_num_threads()
     result = benchmark.run(
-        ["--n-tasks", "2", "--n-steps-per-task", "8", "--envs-per-task", "2", "--iterations", "2", "--ppo-n-steps", "8"]
+        ["--regimes", "ppo", "--n-tasks", "2", "--n-steps-per-task", "8", "--envs-per-task", "2", "--iterations", "2"]
+        + ["--ppo-n-steps", "8", "--threads", "2"]
     )
-    assert result["emaml_steps_per_s"] > 0 and result["ppo_steps_per_s"] > 0
+    assert th.get_num_threads() == threads  # --threads holds during the runs only
+    assert result["emaml_steps_per_s"] > 0 and result["ppo_steps_per_s"] > 0 and result["cpu_ratio"] > 0
     emaml = result["emaml_runs"][0]
     assert emaml["steps"] == 2 * 2 * 8 * 2  # two timed iterations of pre- and post-update sampling
     assert min(emaml[f"{key}_s"] for key in benchmark.SPLIT) > 0
     assert abs(sum(emaml[f"{key}_s"] for key in (*benchmark.SPLIT, "other")) - emaml["seconds"]) < 1e-6
     assert "ratio" in capsys.readouterr().out
+
+
+def test_readme_block_runs_in_a_fresh_process_with_and_without_one_thread(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the real block takes minutes: a stand-in that fails unless the one-thread variant really has one thread
+    monkeypatch.setattr(benchmark, "README_BLOCK", "import os\nif torch.get_num_threads() != 1: os._exit(3)\n")
+    assert benchmark.time_readme_block(100, one_thread=True) >= 0
+    monkeypatch.setattr(benchmark, "README_BLOCK", "assert TIMESTEPS == 640\n")
+    result = benchmark.run(["--regimes", "threads", "--readme-timesteps", "640"])["threads"]
+    assert len(result["as_written_runs"]) == len(result["one_thread_runs"]) == 1
+    assert result["slowdown"] == result["as_written_s"] / result["one_thread_s"]
