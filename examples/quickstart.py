@@ -8,7 +8,6 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-import torch as th
 
 from sb3_meta import EMAML, evaluate_meta_policy
 from sb3_meta.experiments import held_out_tasks, random_agent
@@ -21,7 +20,6 @@ parser.add_argument("--timesteps", type=int, default=1_600_000, help="env steps 
 parser.add_argument("--budget", choices=["default", "tiny"], default="default", help="tiny: seconds, for tests")
 args = parser.parse_args()
 args.out.mkdir(parents=True, exist_ok=True)
-th.set_num_threads(1)  # these networks are small: one thread is fastest, and much faster on a busy machine
 
 env_id = "KrazyWorld-v0"
 if args.budget == "tiny":

@@ -34,8 +34,7 @@ def test_every_example_is_tested() -> None:
 
 @pytest.mark.parametrize("script", sorted(SAVED))
 def test_example_runs_at_tiny_budget(script: str, tmp_path: Path) -> None:
-    # one torch thread: on a busy 2-core machine the default two threads make these runs several times slower
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "SB3_LOGDIR": str(tmp_path / "logs")}
+    env = {**os.environ, "SB3_LOGDIR": str(tmp_path / "logs")}
     command = [sys.executable, str(EXAMPLES / script), "--budget", "tiny", "--out", str(tmp_path / "out")]
     result = subprocess.run(command, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
     assert result.returncode == 0, result.stderr[-3000:]

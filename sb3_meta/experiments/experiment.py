@@ -79,7 +79,7 @@ def run_experiment(
     seeds: Sequence[int] | None = None,
     workers: int = 1,
     max_evaluations: int | None = None,
-    threads: int | None = 1,
+    threads: int | None = None,
     estimate_full_scale: bool = False,
     log: Log = print,
 ) -> ExperimentResult:
@@ -91,9 +91,9 @@ def run_experiment(
     :param seeds: the seeds (default: the budget's)
     :param workers: runs in parallel, each in its own process
     :param max_evaluations: stop each run after this many new evaluations (re-run to continue)
-    :param threads: torch threads per run (``None``: leave torch's setting). One is the fastest for these small
-        networks: on a loaded 2-core machine, two threads made the tiny budget 8x slower. Without workers this
-        sets the calling process's count, and leaves it so
+    :param threads: torch threads per run; ``None``: the algorithms' own choice during training (one on CPU for
+        these small networks, see ``n_threads``). A count, without workers, sets the calling process's count and
+        leaves it so
     :param estimate_full_scale: add to ``summary.md`` the wall time of ``--budget full`` extrapolated from the
         measured speed
     """

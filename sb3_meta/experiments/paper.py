@@ -32,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--envs", nargs="+", default=list(PAPER_ENVS), help="task-distribution env ids")
     parser.add_argument("--seeds", nargs="+", type=int, default=None, help="default: the budget's seeds")
     parser.add_argument("--workers", type=int, default=1, help="runs in parallel, one process each")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads per run (0: torch's default)")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads per run (0: the algorithms' choice)")
     parser.add_argument(
         "--max-evaluations",
         type=int,

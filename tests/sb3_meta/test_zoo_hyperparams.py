@@ -13,7 +13,6 @@ import torch as th
 import yaml
 
 pytest.importorskip("rl_zoo3")
-th.set_num_threads(1)  # as the other training tests; the zoo runs here are tiny and two cores are shared
 
 from sb3_meta.common.schedules import LinearSchedule, parse_schedule  # noqa: E402
 from sb3_meta.zoo.algorithms import ALGORITHMS, MAML_FAMILY, ZOO_KEYS, unknown_keys  # noqa: E402
