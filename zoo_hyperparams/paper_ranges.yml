@@ -13,8 +13,9 @@ maml: &maml
   max_grad_norm: [0.9, 1.0]  # paper: 0.9-1.0
   meta_steps: [1, 20]        # paper: meta gradient steps 1-20 (PPO meta-update)
 
-emaml:
-  <<: *maml                  # as MAML; lambda (exploration_weight) has no range in the paper
+emaml:                       # as MAML but one meta step: E-MAML's term is refused with meta_steps > 1 (EMAML
+  gamma: [0.95, 1.0]         # docstring; the term would need an importance weight in later epochs); lambda
+  max_grad_norm: [0.9, 1.0]  # (exploration_weight) has no range in the paper and keeps the budget's
 
 rl2: &rl2
   gamma: [0.95, 1.0]         # as MAML's; a trial's return runs across its 5 episodes

@@ -105,11 +105,20 @@ def sampleable_arguments(algo: str) -> dict[str, Any]:
         parameters = inspect.signature(cls.__init__).parameters.values()  # type: ignore[misc]
         for parameter in parameters:
             if parameter.kind in (parameter.POSITIONAL_OR_KEYWORD, parameter.KEYWORD_ONLY):
-                arguments.setdefault(parameter.name, parameter.default)
+                arguments.setdefault(parameter.name, _type_default(parameter))
         if not any(parameter.kind == parameter.VAR_KEYWORD for parameter in parameters):
             break
     arguments.pop("self", None)
     return {name: default for name, default in arguments.items() if name not in PROTOCOL_ARGUMENTS}
+
+
+def _type_default(parameter: inspect.Parameter) -> Any:
+    """The default that decides how a range of ``parameter`` is read: its own, except that a text default of an
+    argument that also takes a float (EMAML's ``exploration_weight: float | str = "paper"``) reads as a float."""
+    default = parameter.default
+    if isinstance(default, str) and "float" in str(parameter.annotation):
+        return 0.0
+    return default
 
 
 def _number(value: Any) -> bool:

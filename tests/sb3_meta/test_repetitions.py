@@ -61,10 +61,12 @@ def ranges(tmp_path: Path) -> Path:
 
 def test_default_ranges_are_appendix_bs() -> None:
     ranges = load_ranges(DEFAULT_RANGES, ["maml", "emaml", "rl2", "erl2"])
-    for algo, steps in (("maml", "meta_steps"), ("emaml", "meta_steps"), ("rl2", "n_epochs"), ("erl2", "n_epochs")):
+    for algo, steps in (("maml", "meta_steps"), ("emaml", None), ("rl2", "n_epochs"), ("erl2", "n_epochs")):
         assert ranges[algo]["max_grad_norm"] == Range(low=0.9, high=1.0)  # paper 0.9-1.0
-        assert ranges[algo][steps] == Range(low=1, high=20, integer=True)  # meta gradient steps 1-20
+        if steps is not None:
+            assert ranges[algo][steps] == Range(low=1, high=20, integer=True)  # meta gradient steps 1-20
         assert ranges[algo]["gamma"].high == 1.0 and not ranges[algo]["gamma"].integer  # within the paper's 0-1
+    assert "meta_steps" not in ranges["emaml"]  # EMAML refuses meta_steps > 1 (its term has no importance weight)
 
 
 @pytest.mark.parametrize(
