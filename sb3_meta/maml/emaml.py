@@ -134,6 +134,7 @@ class EMAML(MAML):
         verbose: int = 0,
         seed: int | None = None,
         device: th.device | str = "auto",
+        n_threads: int | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         self.exploration_estimator = exploration_estimator
@@ -173,6 +174,7 @@ class EMAML(MAML):
             verbose=verbose,
             seed=seed,
             device=device,
+            n_threads=n_threads,
             _init_setup_model=_init_setup_model,
         )
 

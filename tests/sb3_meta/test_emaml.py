@@ -147,3 +147,12 @@ def test_sweep_summary_measures_gains_against_each_seeds_control() -> None:
     (row,) = [line for line in summarize(results).splitlines() if line.startswith("| paper |")]
     # gains 0.1 and 0.2: mean 0.15, standard error 0.05; post-update 0.35 ± 0.15
     assert "| 0.350 ± 0.150 | 0.150 ± 0.050 | 0.200 ± 0.100 |" in row
+
+
+def test_emaml_signature_carries_every_maml_argument() -> None:
+    """EMAML spells out its signature (for help() and IDEs): it must not drop or re-default MAML's arguments."""
+    maml = inspect.signature(MAML.__init__).parameters
+    emaml = inspect.signature(EMAML.__init__).parameters
+    assert set(maml) <= set(emaml), sorted(set(maml) - set(emaml))
+    changed = {name for name in maml if maml[name].default != emaml[name].default}
+    assert changed == {"exploration_weight"}
