@@ -19,9 +19,11 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from krazy_gym.core.dynamics import Geometry, Layout, step_many, visited_fraction
+from krazy_gym.core.dynamics import Geometry, compile_task_list, compile_tasks, geometry, step_many, visited_fraction
+from krazy_gym.core.generate import TaskBatch, generate_tasks, task_uniforms
 from krazy_gym.core.observe import encode_global, encode_image, encode_local
-from krazy_gym.core.tiles import Tile
+from krazy_gym.core.task import KrazyTask
+from krazy_gym.core.tiles import N_TILES, Tile
 from krazy_gym.envs.krazy_maze import KrazyMazeEnv
 from krazy_gym.envs.krazy_world import KrazyWorldEnv
 from krazy_gym.registration import ENV_TABLE
@@ -169,21 +171,37 @@ class TaskVecEnv(VecEnv):
 
 
 class KrazyWorldVecEnv(TaskVecEnv):
-    """Batched :class:`~krazy_gym.KrazyWorldEnv`: ``n`` boards stepped by one call of numpy operations."""
+    """Batched :class:`~krazy_gym.KrazyWorldEnv`: ``n`` boards stepped by one call of numpy operations.
+
+    New tasks are drawn and compiled many per numpy call: when a sub-env without a fixed task has no task
+    drawn ahead, every such sub-env draws up to :attr:`refill` tasks ahead from its own stream, all of them in
+    one batch (each sub-env's stream stays what the single env with its seed draws).
+    """
 
     envs: list[KrazyWorldEnv]  # type: ignore[assignment]
+    #: Tasks each sub-env keeps drawn ahead after a refill.
+    refill = 16
 
     def __init__(self, envs: Sequence[KrazyWorldEnv], seed: int | None = None, step_info: bool = False) -> None:
         super().__init__(envs, seed=seed, step_info=step_info)
         first = self.envs[0]
-        if any(env._config != first._config or env.obs_mode != first.obs_mode for env in self.envs):
+        if any(
+            env._config != first._config or env.obs_mode != first.obs_mode or env.size != first.size
+            for env in self.envs
+        ):
             raise ValueError("all sub-envs of a KrazyWorldVecEnv must share one configuration")
         self.obs_mode = first.obs_mode
         self.energy_budget = first.energy_budget
         self.energy_replenish = first.energy_replenish
-        self.geometry: Geometry | None = None
-        n = self.num_envs
-        self._layouts: list[Layout | None] = [None] * n
+        self.geometry: Geometry = geometry(first.size)
+        n, cells = self.num_envs, self.geometry.width**2
+        self._loaded: list[KrazyTask | None] = [None] * n
+        self._init_board = np.zeros((n, cells), dtype=np.int8)
+        self._init_codes = np.zeros((n, cells), dtype=np.int8)
+        self._board = np.zeros((n, cells), dtype=np.int8)
+        self._codes = np.zeros((n, cells), dtype=np.int8)
+        self._partner = np.zeros((n, cells), dtype=np.int32)
+        self._offsets = np.zeros((n, 4), dtype=np.int64)
         # The integer state in one array, so that a reset restores it in one operation; rows: position, energy,
         # goals collected, tile types visited (bits). `_initial` holds each row's value at an episode's start.
         self._state = np.zeros((4, n), dtype=np.int64)
@@ -193,44 +211,80 @@ class KrazyWorldVecEnv(TaskVecEnv):
         self._pos, self._energy, self._goals, self._visited = self._state
         self._has_key = np.zeros(n, dtype=bool)
         self._present = np.zeros(n, dtype=np.int64)
-        self._normal_code = np.zeros(n, dtype=np.int8)
+        self._palette = np.zeros((n, N_TILES), dtype=np.int8)
+        self._start = self._initial[0]  # a view: loading a task sets its start
         self._fixed_loaded = np.zeros(n, dtype=bool)
+        # Each sub-env's task as loaded, by LayoutBatch field, and the compiled tasks drawn ahead, per slot.
+        self._slot_arrays = {
+            "boards": self._init_board,
+            "codes": self._init_codes,
+            "partner": self._partner,
+            "offsets": self._offsets,
+            "starts": self._start,
+            "present_types": self._present,
+            "palettes": self._palette,
+        }
+        self._ahead = {
+            name: np.zeros((n, self.refill, *array.shape[1:]), dtype=array.dtype)
+            for name, array in self._slot_arrays.items()
+        }
+        self._ahead_source: list[tuple[TaskBatch, int] | None] = [None] * n  # the batch and its first row
 
     def _touch(self, indices: np.ndarray) -> None:
         self._fixed_loaded[indices] = False
 
-    def _allocate(self, layout: Layout) -> None:
-        self.geometry = layout.geometry
-        cells = layout.board.size
-        n = self.num_envs
-        self._init_board = np.zeros((n, cells), dtype=np.int8)
-        self._init_codes = np.zeros((n, cells), dtype=np.int8)
-        self._board = np.zeros((n, cells), dtype=np.int8)
-        self._codes = np.zeros((n, cells), dtype=np.int8)
-        self._partner = np.zeros((n, cells), dtype=np.int64)
-        self._landing = np.zeros((n, 8 * cells), dtype=np.int64)
-        self._entered = np.zeros((n, 8 * cells), dtype=np.int8)
+    def _draw_ahead(self, indices: list[int]) -> None:
+        """Sub-envs ``indices`` draw :attr:`refill` tasks ahead each from their own streams, in one batch, and
+        their compiled rows wait in the ``_ahead`` arrays, slot ``i`` holding the ``i``-th."""
+        envs = [self.envs[index] for index in indices]
+        config = envs[0].config
+        refill, width = self.refill, task_uniforms(config)
+        batch = generate_tasks(config, np.concatenate([env.np_random.random((refill, width)) for env in envs]))
+        layouts = compile_tasks(batch.boards, batch.starts, batch.palettes, batch.moves)
+        targets = np.array(indices)
+        for name, array in self._ahead.items():
+            values = getattr(layouts, name)
+            array[targets] = values.reshape(len(envs), refill, *values.shape[1:])
+        for position, (index, env) in enumerate(zip(indices, envs, strict=True)):
+            env.keep(batch, position * refill, (position + 1) * refill)
+            self._ahead_source[index] = (batch, position * refill)
 
     def _load(self, indices: np.ndarray) -> None:
-        # A sub-env whose fixed task is loaded needs no Python work; others ask their env for the next task.
-        for index in indices[~self._fixed_loaded[indices]].tolist():
-            env = self.envs[index]
-            _, layout = env.next_task()
-            self._fixed_loaded[index] = env._fixed_task is not None
-            if layout is self._layouts[index]:
-                continue
-            if self.geometry is None:
-                self._allocate(layout)
-            self._layouts[index] = layout
-            self._init_board[index] = layout.board
-            self._init_codes[index] = layout.palette[layout.board]
-            self._partner[index] = layout.partner
-            landing, entered = layout.moves
-            self._landing[index] = landing.reshape(-1)
-            self._entered[index] = entered.reshape(-1)
-            self._initial[0, index] = layout.start
-            self._present[index] = layout.present_types
-            self._normal_code[index] = layout.palette[Tile.NORMAL]
+        # A sub-env whose fixed task is loaded needs no Python work; others take their next task.
+        todo = indices[~self._fixed_loaded[indices]].tolist()
+        if todo:
+            envs = self.envs
+            dry = [index for index in todo if envs[index]._fixed_task is None and not envs[index].kept_count()]
+            if dry:
+                self._draw_ahead(dry)
+            ahead: list[int] = []
+            slots: list[int] = []
+            others: list[tuple[int, KrazyTask]] = []  # fixed tasks, and tasks the sub-env drew itself
+            for index in todo:
+                env = envs[index]
+                row = env._advance_task()
+                if row is None:
+                    self._fixed_loaded[index] = True
+                    if env._fixed_task is not self._loaded[index]:
+                        others.append((index, env._fixed_task))
+                        self._loaded[index] = env._fixed_task
+                    continue
+                self._loaded[index] = None
+                source = self._ahead_source[index]
+                if source is not None and source[0] is row[0]:
+                    ahead.append(index)
+                    slots.append(row[1] - source[1])
+                else:
+                    others.append((index, env._task))
+            if ahead:
+                targets, where = np.array(ahead), (np.array(ahead), np.array(slots))
+                for name, array in self._ahead.items():
+                    self._slot_arrays[name][targets] = array[where]
+            if others:
+                targets = np.array([index for index, _ in others])
+                layouts = compile_task_list([task for _, task in others])
+                for name, array in self._slot_arrays.items():
+                    array[targets] = getattr(layouts, name)
         self._board[indices] = self._init_board[indices]
         self._codes[indices] = self._init_codes[indices]
         self._state[:, indices] = self._initial[:, indices]
@@ -241,8 +295,7 @@ class KrazyWorldVecEnv(TaskVecEnv):
         result = step_many(
             self._board,
             self._partner,
-            self._landing,
-            self._entered,
+            self._offsets,
             self._pos,
             self._has_key,
             self._energy,
@@ -252,7 +305,7 @@ class KrazyWorldVecEnv(TaskVecEnv):
         )
         consumed = result.consumed
         cells = self._codes.shape[1]
-        self._codes.reshape(-1)[consumed * cells + self._pos.take(consumed)] = self._normal_code.take(consumed)
+        self._codes.reshape(-1)[consumed * cells + self._pos.take(consumed)] = self._palette[consumed, Tile.NORMAL]
         self._visited |= result.visited
         self._goals += result.reward.astype(np.int64)
         self._died = result.died

@@ -3,8 +3,10 @@
 Boards are stored row-major with :data:`~krazy_gym.core.task.PAD` cells of wall around them, so that a move
 is an offset of the flat index and never needs a bounds check (off the board is a wall). The scalar version
 walks the move (and any ice slide) tile by tile and serves the single Gymnasium env, where numpy's per-call
-overhead would dominate; the batched version serves the vector env and looks every move up in a table that
-:attr:`Layout.moves` resolves once per task. Tests check that both agree step for step.
+overhead would dominate; the batched version serves the vector env: one lookup per env for the move, then a
+loop over the few envs still sliding on ice. Loading a task is therefore a few array copies (no per-task
+tables), and :func:`compile_tasks` compiles many tasks per numpy call. Tests check that both steps agree step
+for step.
 
 Order of effects in one step (krazy_world.md): the action costs 1 energy; the agent moves unless the move is
 blocked (a wall, the border, a lock without the key); on ice it repeats the same move for free until it stands
@@ -16,7 +18,7 @@ when the energy is 0.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache, cached_property
+from functools import cache
 from typing import NamedTuple
 
 import numpy as np
@@ -57,6 +59,7 @@ class Geometry:
     cell_to_padded: np.ndarray  # int64 [size**2]
     padded_to_cell: np.ndarray  # int64 [width**2], -1 on the padding
     window: np.ndarray  # int64 [9]: offsets of the 3x3 window around a cell, row-major
+    row_col: tuple[tuple[int, int], ...]  # (row, col) of every padded index ((-1, -1) on the padding)
 
 
 @cache
@@ -69,12 +72,70 @@ def geometry(size: int) -> Geometry:
     window = np.array([drow * width + dcol for drow in (-1, 0, 1) for dcol in (-1, 0, 1)], dtype=np.int64)
     for array in (cell_to_padded, padded_to_cell, window):
         array.flags.writeable = False
-    return Geometry(size, width, cell_to_padded, padded_to_cell, window)
+    row_col = tuple(divmod(cell, size) if cell >= 0 else (-1, -1) for cell in padded_to_cell.tolist())
+    return Geometry(size, width, cell_to_padded, padded_to_cell, window, row_col)
+
+
+class LayoutBatch(NamedTuple):
+    """Tasks compiled for stepping, one row each (padded boards, padding = wall)."""
+
+    boards: np.ndarray  # int8 [n, width**2]: the boards at reset
+    codes: np.ndarray  # int8 [n, width**2]: palette[board], what observations show
+    starts: np.ndarray  # int64 [n]: padded flat index of each start
+    offsets: np.ndarray  # int64 [n, 4]: flat offset of each button's move
+    partner: np.ndarray  # int64 [n, width**2]: the partner teleporter of each teleporter cell, else -1
+    palettes: np.ndarray  # int8 [n, N_TILES]
+    present_types: np.ndarray  # int64 [n]: bit t set when tile type t is on the board at reset (walls excluded)
+
+
+def compile_tasks(boards: np.ndarray, starts: np.ndarray, palettes: np.ndarray, moves: np.ndarray) -> LayoutBatch:
+    """Compile ``n`` tasks given as arrays: ``boards`` ``[n, size, size]``, ``starts`` ``[n]`` (flat cells),
+    ``palettes`` ``[n, N_TILES]`` and ``moves`` ``[n, 4, 2]``. Teleporters pair in reading order."""
+    n, size = boards.shape[0], boards.shape[1]
+    geo = geometry(size)
+    rows = np.arange(n)
+    padded = np.full((n, geo.width * geo.width), WALL, dtype=np.int8)
+    padded[:, geo.cell_to_padded] = boards.reshape(n, -1)
+    palettes = np.asarray(palettes, dtype=np.int8)
+    codes = np.take_along_axis(palettes, padded.astype(np.int64), axis=1)
+    partner = np.full(padded.shape, -1, dtype=np.int64)
+    teleporter = padded == TELEPORTER
+    counts = teleporter.sum(axis=1)
+    if n and (counts == counts[0]).all():
+        cells = np.nonzero(teleporter)[1].reshape(n, int(counts[0]))  # each row's in reading order
+        partner[rows[:, None], cells[:, 0::2]] = cells[:, 1::2]
+        partner[rows[:, None], cells[:, 1::2]] = cells[:, 0::2]
+    else:
+        for row in range(n):
+            found = np.flatnonzero(teleporter[row])
+            partner[row, found[0::2]], partner[row, found[1::2]] = found[1::2], found[0::2]
+    present = np.bitwise_or.reduce(TILE_BIT[boards.reshape(n, -1)], axis=1) & ~(1 << WALL)
+    moves = np.asarray(moves, dtype=np.int64)
+    return LayoutBatch(
+        boards=padded,
+        codes=codes,
+        starts=geo.cell_to_padded[np.asarray(starts, dtype=np.int64)],
+        offsets=moves[:, :, 0] * geo.width + moves[:, :, 1],
+        partner=partner,
+        palettes=palettes,
+        present_types=present,
+    )
+
+
+def compile_task_list(tasks: list[KrazyTask]) -> LayoutBatch:
+    """:func:`compile_tasks` of task objects (all of one size)."""
+    size = tasks[0].size
+    return compile_tasks(
+        np.stack([task.board for task in tasks]),
+        np.array([task.start[0] * size + task.start[1] for task in tasks], dtype=np.int64),
+        np.array([task.palette for task in tasks], dtype=np.int8),
+        np.array([task.moves for task in tasks], dtype=np.int64),
+    )
 
 
 @dataclass(frozen=True)
 class Layout:
-    """A task compiled for stepping."""
+    """One task compiled for stepping (a row of a :class:`LayoutBatch`)."""
 
     geometry: Geometry
     board: np.ndarray  # int8 [width**2], the board at reset, padding = wall
@@ -84,53 +145,17 @@ class Layout:
     palette: np.ndarray  # int8 [N_TILES]
     present_types: int  # bit t set when tile type t is on the board at reset (walls excluded)
 
-    @cached_property
-    def moves(self) -> tuple[np.ndarray, np.ndarray]:
-        """Every move resolved in advance, ice slides included: ``(landing, entered)``, each ``[2, width**2, 4]``
-        over (has key, cell, button). ``landing`` is where the move ends before any tile effect (the cell itself
-        if blocked); ``entered`` is how many tiles it entered (0 if blocked; all but the last are ice).
-
-        Exact because what decides a move never changes during an episode: walls, locks and ice are never
-        consumed, and the key only switches between the two halves of the table.
-        """
-        cells = self.board.size
-        interior = self.geometry.cell_to_padded
-        # Both halves at once: flat index key * cells + cell into the stacked [without key, with key] boards.
-        blocking = np.stack([(self.board == WALL) | (self.board == LOCK), self.board == WALL]).reshape(-1)
-        ice = np.tile(self.board == ICE, 2)
-        half = (np.arange(2) * cells)[:, None, None]
-        here = np.broadcast_to(half + interior[None, :, None], (2, len(interior), 4)).copy()
-        count = np.zeros(here.shape, dtype=np.int8)
-        active = np.ones(here.shape, dtype=bool)
-        while active.any():
-            target = here + self.offsets
-            go = active & ~blocking.take(target)
-            here = np.where(go, target, here)
-            count += go
-            active = go & ice.take(here)
-        landing = np.repeat(np.arange(cells)[None, :, None], 4, axis=2).repeat(2, axis=0)
-        entered = np.zeros((2, cells, 4), dtype=np.int8)
-        landing[:, interior] = here - half
-        entered[:, interior] = count
-        return landing, entered
-
 
 def compile_task(task: KrazyTask) -> Layout:
-    geo = geometry(task.size)
-    board = np.full(geo.width * geo.width, WALL, dtype=np.int8)
-    board[geo.cell_to_padded] = task.board.reshape(-1)
-    partner = np.full(geo.width * geo.width, -1, dtype=np.int64)
-    teleporters = geo.cell_to_padded[np.flatnonzero(task.board == TELEPORTER)]
-    partner[teleporters[0::2]], partner[teleporters[1::2]] = teleporters[1::2], teleporters[0::2]
-    present = int(np.bitwise_or.reduce(TILE_BIT[task.board.reshape(-1)])) & ~(1 << WALL)
+    batch = compile_task_list([task])
     return Layout(
-        geometry=geo,
-        board=board,
-        start=int(geo.cell_to_padded[task.start[0] * task.size + task.start[1]]),
-        offsets=np.array([drow * geo.width + dcol for drow, dcol in task.moves], dtype=np.int64),
-        partner=partner,
-        palette=np.array(task.palette, dtype=np.int8),
-        present_types=present,
+        geometry=geometry(task.size),
+        board=batch.boards[0],
+        start=int(batch.starts[0]),
+        offsets=batch.offsets[0],
+        partner=batch.partner[0],
+        palette=batch.palettes[0],
+        present_types=int(batch.present_types[0]),
     )
 
 
@@ -191,8 +216,7 @@ class BatchStep(NamedTuple):
 def step_many(
     board: np.ndarray,
     partner: np.ndarray,
-    landing: np.ndarray,
-    entered_count: np.ndarray,
+    offsets: np.ndarray,
     pos: np.ndarray,
     has_key: np.ndarray,
     energy: np.ndarray,
@@ -202,20 +226,30 @@ def step_many(
 ) -> BatchStep:
     """One step of ``n`` envs at once; ``board``, ``pos``, ``has_key`` and ``energy`` are updated in place.
 
-    :param board: int8 ``[n, width**2]``; :param partner: ``[n, width**2]``
-    :param landing: ``[n, 2 * width**2 * 4]``, each env's :attr:`Layout.moves` ``landing`` table, flattened
-        (likewise ``entered_count``): the moves, ice slides included, resolved in advance
+    :param board: int8 ``[n, width**2]``; :param partner: ``[n, width**2]``; :param offsets: ``[n, 4]``, the flat
+        offset of each env's buttons
     :param entered: if given, a list of ``n`` lists that receive the tiles entered during the step, in order
     """
     n, cells = board.shape
     flat_board, base = board.reshape(-1), row_starts(n, cells)
-    move = row_starts(n, 8 * cells) + (has_key * cells + pos) * 4 + actions
-    target = landing.reshape(-1).take(move)
-    count = entered_count.reshape(-1).take(move)
+    step = offsets.reshape(-1).take(row_starts(n, 4) + actions)
     energy -= 1
-    moved = count > 0
-    here = base + target
-    tile = flat_board.take(here)
+    here = base + pos
+    target = here + step
+    tile = flat_board.take(target)
+    moved = (tile != WALL) & ((tile != LOCK) | has_key)
+    here = np.where(moved, target, here)
+    count = moved.astype(np.int64)  # tiles entered
+    sliding = np.flatnonzero(moved & (tile == ICE))
+    while len(sliding):  # the few envs on ice repeat their move
+        target = here.take(sliding) + step.take(sliding)
+        next_tile = flat_board.take(target)
+        go = (next_tile != WALL) & ((next_tile != LOCK) | has_key.take(sliding))
+        sliding, target, next_tile = sliding[go], target[go], next_tile[go]
+        here[sliding] = target
+        count[sliding] += 1
+        tile[sliding] = next_tile
+        sliding = sliding[next_tile == ICE]
     final = np.where(moved, tile, np.int8(NO_TILE))
     visited = np.where(moved, TILE_BIT.take(tile), 0) | np.where(count > 1, TILE_BIT[ICE], 0)
     if entered is not None:
@@ -229,7 +263,7 @@ def step_many(
     energy[got_energy] += energy_replenish
     consumed = np.flatnonzero(CONSUMED.take(final + 1))
     flat_board[here.take(consumed)] = NORMAL
-    pos[:] = target
+    pos[:] = here - base
     teleported = np.flatnonzero(final == TELEPORTER)
     pos[teleported] = partner.reshape(-1).take(here.take(teleported))
     return BatchStep(reward, final == DEATH, final, visited, consumed)

@@ -1,22 +1,33 @@
-"""Drawing valid Krazy World tasks from a random generator, by construction (no retry that can fail).
+"""Drawing valid Krazy World tasks by construction (no retry that can fail), many tasks per numpy call.
 
-The generator first fixes the rules (dynamics, palette) and the walls (the L-shaped wall with its lock), then
-picks the start, the key and the goals among cells that the task's own moves can reach on that bare board,
-protects one shortest path to each of them, and only then scatters teleporters, death, ice and energy tiles
-on cells off those paths (energy tiles, harmless, may lie on them). Death and ice never touch a protected
-path and teleporters lie outside the locked region, so the key and every goal stay reachable under the real
-rules (ice, teleporters, the lock once the key is held), whatever the seed.
+A task is a deterministic function of one row of :func:`task_uniforms` uniform numbers from the task stream:
+the row fixes the rules (dynamics, palette), the corner and lock of the L-shaped wall, and one random order of
+the cells from which every placement takes the first cells that qualify. A batch of tasks is therefore one set
+of numpy operations on a matrix of rows (:func:`generate_tasks`), and a seeded stream draws the same tasks
+whether they are drawn one at a time or many at once (numpy fills ``random((n, k))`` in the order of ``n``
+calls of ``random(k)``).
 
-Cells are flat row-major indices here; the searches use neighbour tables cached per move set.
+The generator first fixes the rules and the walls, then picks the start, the key and the goals among cells
+that the task's own moves can reach on that bare board, protects one path to each of them, and only then
+scatters teleporters, death, ice and energy tiles on cells off those paths (energy tiles, harmless, may lie on
+them). Death and ice never touch a protected path and teleporters lie outside the locked region, so the key
+and every goal stay reachable under the real rules (ice, teleporters, the lock once the key is held), whatever
+the row. For unit moves (``identity``, ``permute``) the cells outside the walled corner are all connected and
+the region opens through the lock, so the paths are L-shaped routes, computed for the whole batch at once;
+``chess`` jumps need breadth-first searches on the bare board, run per task.
+
+Cells are flat row-major indices here.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
+from typing import Any, NamedTuple
 
 import numpy as np
 
+from krazy_gym.core.dynamics import LayoutBatch, compile_tasks
 from krazy_gym.core.task import KrazyTask
 from krazy_gym.core.tiles import CHESS_JUMPS, IDENTITY_MOVES, N_TILES, Tile
 
@@ -81,12 +92,51 @@ class BoardConfig:
         return sum(self.count(f) for f in (self.death_fraction, self.ice_fraction, self.energy_fraction))
 
 
-def draw_moves(dynamics: str, rng: np.random.Generator) -> tuple[tuple[int, int], ...]:
-    if dynamics == "identity":
-        return IDENTITY_MOVES
-    if dynamics == "permute":
-        return tuple(IDENTITY_MOVES[i] for i in rng.permutation(4))
-    return tuple(CHESS_JUMPS[i] for i in rng.choice(len(CHESS_JUMPS), size=4, replace=False))
+# Columns of a task's row of uniforms: button moves (8, enough to choose 4 of the 8 chess jumps), palette,
+# corner of the locked region, lock position in its wall, then one number per cell (their order).
+_MOVES, _PALETTE = 0, 8
+_CORNER = _PALETTE + N_TILES
+_LOCK = _CORNER + 1
+_ORDER = _LOCK + 1
+_IDENTITY = np.array(IDENTITY_MOVES, dtype=np.int64)
+_CHESS = np.array(CHESS_JUMPS, dtype=np.int64)
+
+
+def task_uniforms(config: BoardConfig) -> int:
+    """How many uniform numbers in [0, 1) one task of ``config`` is drawn from."""
+    return _ORDER + config.size * config.size
+
+
+@dataclass
+class TaskBatch:
+    """Tasks drawn together, as arrays; :meth:`task` builds one as a :class:`KrazyTask`."""
+
+    boards: np.ndarray  # int8 [n, size, size], read-only
+    starts: np.ndarray  # int64 [n]: flat cell of each start
+    palettes: np.ndarray  # int64 [n, N_TILES]
+    moves: np.ndarray  # int64 [n, 4, 2]: (drow, dcol) of each button
+    extra: Any = None  # what an env attaches to the batch (its per-task data for resets)
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    @cached_property
+    def layouts(self) -> LayoutBatch:
+        """The batch compiled for stepping."""
+        return compile_tasks(self.boards, self.starts, self.palettes, self.moves)
+
+    def task(self, index: int) -> KrazyTask:
+        size = self.boards.shape[1]
+        moves = self.moves[index].tolist()
+        return KrazyTask.trusted(
+            self.boards[index],
+            divmod(int(self.starts[index]), size),
+            tuple(self.palettes[index].tolist()),
+            tuple(map(tuple, moves)),
+        )
+
+    def tasks(self) -> list[KrazyTask]:
+        return [self.task(index) for index in range(len(self))]
 
 
 @lru_cache(maxsize=4096)
@@ -105,7 +155,6 @@ def neighbour_table(size: int, moves: frozenset[tuple[int, int]]) -> tuple[tuple
     return tuple(table)
 
 
-@lru_cache(maxsize=64)
 def corner_layout(size: int, side: int, corner: int) -> tuple[np.ndarray, tuple[int, ...]]:
     """The region mask of a ``side``-square corner and the cells of the L-shaped wall closing it (elbow last)."""
     cells = [(r, c) for r in range(side) for c in range(side)]
@@ -117,16 +166,46 @@ def corner_layout(size: int, side: int, corner: int) -> tuple[np.ndarray, tuple[
 
     region = np.zeros(size * size, dtype=bool)
     region[[flat(cell) for cell in cells]] = True
-    region.flags.writeable = False
     return region, tuple(flat(cell) for cell in wall)
 
 
-@lru_cache(maxsize=1024)
-def manhattan_ball(size: int, centre: int, radius: int) -> np.ndarray:
+class _LockTables(NamedTuple):
+    region: np.ndarray  # bool [4 corners, cells]
+    walls: np.ndarray  # int64 [4, wall cells], the elbow last
+    door_in: np.ndarray  # int64 [4, wall cells - 1]: the region cell next to each possible lock
+    door_out: np.ndarray  # int64 [4, wall cells - 1]: the cell outside the corner next to it
+
+
+@lru_cache(maxsize=64)
+def _lock_tables(size: int, side: int) -> _LockTables:
+    cells = size * size
+    regions, walls, doors_in, doors_out = [], [], [], []
+    for corner in range(4):
+        region, wall = corner_layout(size, side, corner)
+        closed = region.copy()
+        closed[list(wall)] = True
+        door_in, door_out = [], []
+        for lock in wall[:-1]:  # never the elbow, which touches no region cell
+            near = [lock + step for step in (-size, size, -1, 1) if 0 <= lock + step < cells]
+            door_in.append(next(c for c in near if region[c] and abs(c % size - lock % size) <= 1))
+            door_out.append(next(c for c in near if not closed[c] and abs(c % size - lock % size) <= 1))
+        regions.append(region)
+        walls.append(wall)
+        doors_in.append(door_in)
+        doors_out.append(door_out)
+    tables = _LockTables(np.array(regions), *(np.array(x, dtype=np.int64) for x in (walls, doors_in, doors_out)))
+    for array in tables:
+        array.flags.writeable = False
+    return tables
+
+
+@lru_cache(maxsize=64)
+def _far(size: int, distance: int) -> np.ndarray:
+    """bool ``[cells, cells]``: whether two cells lie at Manhattan distance ``distance`` or more."""
     rows, cols = np.divmod(np.arange(size * size), size)
-    ball = np.abs(rows - centre // size) + np.abs(cols - centre % size) <= radius
-    ball.flags.writeable = False
-    return ball
+    table = np.abs(rows[:, None] - rows) + np.abs(cols[:, None] - cols) >= distance
+    table.flags.writeable = False
+    return table
 
 
 def search(
@@ -152,125 +231,176 @@ def path_to(parents: dict[int, int], target: int) -> list[int]:
     return cells
 
 
-def _pick(rng: np.random.Generator, mask: np.ndarray, k: int) -> np.ndarray:
-    cells = np.flatnonzero(mask)
-    if len(cells) < k:
-        raise RuntimeError(f"Krazy World generation found {len(cells)} free cells for {k} tiles; please report it")
-    return cells[rng.permutation(len(cells))[:k]]
+class _Order(NamedTuple):
+    """One random order of the cells per task: placements take the first cells in it that qualify."""
+
+    cells: np.ndarray  # int64 [n, cells]
+    flat: np.ndarray  # the same as indices into a flattened [n, cells] array
 
 
-class _Picker:
-    """Uniform picks without replacement from one random order of the cells, drawn once per task."""
-
-    def __init__(self, rng: np.random.Generator, cells: int) -> None:
-        self.order = rng.permutation(cells)
-
-    def take(self, mask: np.ndarray, k: int) -> np.ndarray:
-        chosen = self.order[mask[self.order]][:k]
-        if len(chosen) < k:
-            raise RuntimeError(f"Krazy World generation found {len(chosen)} free cells for {k} tiles; please report it")
-        return chosen
-
-
-@dataclass
-class _Plan:
-    """Where the start, key and goals go, and the cells kept free so that all of them stay reachable."""
-
-    start: int
-    key: int  # -1 without a lock
-    goals: list[int]
-    protected: np.ndarray
+def _take(order: _Order, mask: np.ndarray, k: int) -> np.ndarray:
+    """``[n, k]``: per row, the first ``k`` cells of the order where ``mask`` holds (-1 where there are fewer)."""
+    hit = mask.reshape(-1)[order.flat]
+    rows = np.arange(len(hit))
+    out = np.empty((len(hit), k), dtype=np.int64)
+    for i in range(k):
+        first = hit.argmax(axis=1)
+        out[:, i] = np.where(hit[rows, first], order.cells[rows, first], -1)
+        hit[rows, first] = False
+    return out
 
 
-def _l_route(a: int, b: int, size: int, forbidden: list[bool]) -> list[int]:
-    """An L-shaped path of unit moves from ``a`` to ``b`` avoiding ``forbidden`` cells: when both ends lie outside
-    a corner square (what ``forbidden`` is here), one of the two L's always does."""
-    (ra, ca), (rb, cb) = divmod(a, size), divmod(b, size)
-    col_step, row_step = (1 if cb >= ca else -1), (1 if rb >= ra else -1)
-    cols, rows = range(ca, cb + col_step, col_step), range(ra, rb + row_step, row_step)
-    for route in (
-        [ra * size + c for c in cols] + [r * size + cb for r in rows],  # along a's row, then b's column
-        [r * size + ca for r in rows] + [rb * size + c for c in cols],  # along a's column, then b's row
-    ):
-        if not any(forbidden[cell] for cell in route):
-            return route
-    raise RuntimeError(f"no L-route from cell {a} to {b}")  # cannot happen outside a corner square
+def _take_mask(order: _Order, mask: np.ndarray, k: int, what: str) -> np.ndarray:
+    """bool ``[n, cells]``: per row, the first ``k`` cells of the order where ``mask`` holds."""
+    hit = mask.reshape(-1)[order.flat]
+    rank = np.cumsum(hit, axis=1, dtype=np.int16)
+    if (rank[:, -1] < k).any():
+        _found(np.array([-1]), what)
+    chosen = np.empty_like(mask)
+    chosen.reshape(-1)[order.flat] = hit & (rank <= k)
+    return chosen
 
 
-def _plan_unit_moves(config: BoardConfig, picker: _Picker, board: np.ndarray, region: np.ndarray, lock: int) -> _Plan:
-    """Plan for dynamics whose buttons are the four unit moves in some order: the cells outside the walled
-    corner are all connected, and the region opens through the lock, so short L-routes are valid paths."""
-    size = config.size
+def _found(cells: np.ndarray, what: str) -> np.ndarray:
+    if (cells < 0).any():
+        raise RuntimeError(f"Krazy World generation found too few free cells for the {what}; please report it")
+    return cells
+
+
+def _l_route_pair(a: np.ndarray, b: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """bool ``[m, cells]`` each: the two L-shaped paths of unit moves from ``a[i]`` to ``b[i]``, along ``a``'s
+    row then ``b``'s column, and along ``a``'s column then ``b``'s row."""
+    rows, cols = np.divmod(np.arange(size * size), size)
+    (ra, ca), (rb, cb) = (np.divmod(x, size) for x in (a[:, None], b[:, None]))
+    in_rows = (rows >= np.minimum(ra, rb)) & (rows <= np.maximum(ra, rb))
+    in_cols = (cols >= np.minimum(ca, cb)) & (cols <= np.maximum(ca, cb))
+    return ((rows == ra) & in_cols) | ((cols == cb) & in_rows), ((cols == ca) & in_rows) | ((rows == rb) & in_cols)
+
+
+#: Boards up to this many cells keep a table of every L-route, packed in bits (4 MiB at 256 cells).
+ROUTE_TABLE_CELLS = 256
+
+
+@lru_cache(maxsize=8)
+def _route_table(size: int) -> np.ndarray:
+    """uint8 ``[cells * cells, 2, bytes]``: both L-routes of every (from, to) pair, packed in bits."""
     cells = size * size
+    a, b = np.divmod(np.arange(cells * cells), cells)
+    table = np.stack([np.packbits(route, axis=1) for route in _l_route_pair(a, b, size)], axis=1)
+    table.flags.writeable = False
+    return table
+
+
+def _l_routes(a: np.ndarray, b: np.ndarray, forbidden: np.ndarray, size: int) -> np.ndarray:
+    """bool ``[m, cells]``: an L-shaped path of unit moves from ``a[i]`` to ``b[i]`` avoiding ``forbidden[i]``.
+
+    When both ends lie outside a corner square (what ``forbidden`` is here, or the outside of one), one of the
+    two L's always does.
+    """
+    cells = size * size
+    if cells <= ROUTE_TABLE_CELLS:
+        first, second = np.moveaxis(_route_table(size)[a * cells + b], 1, 0)
+        forbidden = np.packbits(forbidden, axis=1)
+    else:
+        first, second = _l_route_pair(a, b, size)
+    first_blocked = (first & forbidden).any(axis=1)
+    if (first_blocked & (second & forbidden).any(axis=1)).any():
+        raise RuntimeError("no L-route between two cells outside a corner square; please report it")
+    routes = np.where(first_blocked[:, None], second, first)
+    return np.unpackbits(routes, axis=1, count=cells).astype(bool) if cells <= ROUTE_TABLE_CELLS else routes
+
+
+class _Plans(NamedTuple):
+    """Where the starts, keys and goals go, and the cells kept free so that all of them stay reachable."""
+
+    start: np.ndarray  # [n]
+    key: np.ndarray  # [n], -1 without a lock
+    goals: np.ndarray  # [n, n_goals]
+    protected: np.ndarray  # bool [n, cells]
+
+
+def _plan_unit_moves(
+    config: BoardConfig,
+    order: _Order,
+    board: np.ndarray,
+    region: np.ndarray,
+    doors: tuple[np.ndarray, np.ndarray] | None,
+) -> _Plans:
+    """Plans for buttons that are the four unit moves in some order, the whole batch at once."""
+    size, n_goals = config.size, config.n_goals
+    n, cells = board.shape
+    rows = np.arange(n)
     corner = region | (board == WALL) | (board == LOCK)  # the walled corner square
-    corner_cells, outside_region = corner.tolist(), (~region).tolist()
-    start = int(picker.take(~corner, 1)[0])
-    protected = np.zeros(cells, dtype=bool)
-    protected[start] = True
-    key = -1
-    candidates = (board == NORMAL) & _far_from(size, start, config.min_goal_distance)
-    candidates[start] = False
-    if config.lock:
+    start = _found(_take(order, ~corner, 1)[:, 0], "start")
+    candidates = (board == NORMAL) & (_far(size, config.min_goal_distance)[start])
+    candidates[rows, start] = False
+    route_from, route_to, route_forbidden = [], [], []
+    key = np.full(n, -1, dtype=np.int64)
+    if doors is not None:
         outside = ~corner
-        outside[start] = False
-        key = int(picker.take(outside, 1)[0])
-        candidates[key] = False
-        protected[_l_route(start, key, size, corner_cells)] = True
-    goals: list[int] = []
-    if config.lock and config.n_goals and (candidates & region).any():
-        goals = picker.take(candidates & region, 1).tolist()
-        candidates[goals] = False
-    goals += picker.take(candidates, config.n_goals - len(goals)).tolist()
-    if config.lock:
-        near = [lock + step for step in (-size, size, -1, 1) if 0 <= lock + step < cells]
-        door_in = next(c for c in near if region[c] and abs(c % size - lock % size) <= 1)
-        door_out = next(c for c in near if not corner[c] and abs(c % size - lock % size) <= 1)
-        protected[_l_route(key, door_out, size, corner_cells)] = True
-    for goal in goals:
-        if region[goal]:
-            protected[_l_route(door_in, goal, size, outside_region)] = True
-            protected[door_in] = True
-        else:
-            protected[_l_route(start, goal, size, corner_cells)] = True
-    return _Plan(start, key, goals, protected)
-
-
-def _far_from(size: int, cell: int, distance: int) -> np.ndarray:
-    return ~manhattan_ball(size, cell, distance - 1) if distance > 0 else np.ones(size * size, dtype=bool)
+        outside[rows, start] = False
+        key = _found(_take(order, outside, 1)[:, 0], "key")
+        candidates[rows, key] = False
+        route_from += [start, key]
+        route_to += [key, doors[1]]
+        route_forbidden += [corner, corner]
+    if doors is not None and n_goals:
+        first = _take(order, candidates & region, 1)[:, 0]  # one goal behind the lock where one fits
+        behind = first >= 0
+        candidates[rows[behind], first[behind]] = False
+        rest = _take(order, candidates, n_goals)
+        goals = np.where(behind[:, None], np.concatenate([first[:, None], rest[:, :-1]], axis=1), rest)
+    else:
+        goals = _take(order, candidates, n_goals)
+    _found(goals, "goals")
+    door_in = start if doors is None else doors[0]
+    for goal in goals.T:
+        inside = region[rows, goal]
+        route_from.append(np.where(inside, door_in, start))
+        route_to.append(goal)
+        route_forbidden.append(np.where(inside[:, None], ~region, corner))
+    protected = np.zeros((n, cells), dtype=bool)
+    protected[rows, start] = True
+    if route_from:
+        routes = _l_routes(np.concatenate(route_from), np.concatenate(route_to), np.concatenate(route_forbidden), size)
+        protected |= routes.reshape(len(route_from), n, cells).any(axis=0)
+    if doors is not None and n_goals:
+        protected[rows, door_in] |= region[rows[:, None], goals].any(axis=1)
+    return _Plans(start, key, goals, protected)
 
 
 def _plan_search(
-    config: BoardConfig,
-    rng: np.random.Generator,
-    board: np.ndarray,
-    region: np.ndarray,
-    lock: int,
-    moves: tuple[tuple[int, int], ...],
-) -> _Plan:
-    """Plan for any moves (chess jumps): breadth-first searches on the bare board find what can be reached.
+    config: BoardConfig, order: np.ndarray, board: np.ndarray, region: np.ndarray, lock: int, moves: np.ndarray
+) -> tuple[int, int, list[int], np.ndarray]:
+    """The plan of one task for any moves (chess jumps): breadth-first searches on the bare board find what
+    can be reached.
 
-    Start and key: the first pair, in a random order, from which enough goals (one locked in) can be reached;
-    a few keys are tried per start, and the first pair reaching enough goals stands in if none reaches the
-    region (possible for jumps that all lead away from it).
+    Start and key: the first pair, in the cell order, from which enough goals (one locked in) can be reached;
+    up to four keys are tried per start, and the first pair reaching enough goals stands in if none reaches
+    the region (possible for jumps that all lead away from it).
     """
     size = config.size
     cells = size * size
-    neighbours = neighbour_table(size, frozenset(moves))
+    neighbours = neighbour_table(size, frozenset(map(tuple, moves.tolist())))
     blocked = (board == WALL).tolist()
-    outside = np.flatnonzero((board == NORMAL) & ~region)
+    normal = board == NORMAL
+    outside = order[(normal & ~region)[order]]
     choice = fallback = None
-    for start in outside[rng.permutation(len(outside))].tolist():
+    for start in outside.tolist():
         free = search(neighbours, blocked, lock, False, start)
         free_mask = np.zeros(cells, dtype=bool)
         free_mask[list(free)] = True
-        far = _far_from(size, start, config.min_goal_distance)
-        keys = np.flatnonzero(free_mask & (board == NORMAL) & ~region) if config.lock else np.array([-1])
-        keys = keys[keys != start]
-        for key in keys[rng.permutation(len(keys))[:4]].tolist():
+        far = _far(size, config.min_goal_distance)[start]
+        if config.lock:
+            keys = order[(free_mask & normal & ~region)[order]]
+            keys = keys[keys != start][:4].tolist()
+        else:
+            keys = [-1]
+        for key in keys:
             with_key = search(neighbours, blocked, lock, True, key) if key >= 0 else {}
             reach = free_mask.copy()
             reach[list(with_key)] = True
-            reach &= far & (board == NORMAL)
+            reach &= far & normal
             reach[[start, key] if key >= 0 else [start]] = False
             enough = int(reach.sum()) >= config.n_goals
             if enough and (not config.lock or config.n_goals == 0 or (reach & region).any()):
@@ -286,55 +416,95 @@ def _plan_search(
     start, key, free, with_key, reach = choice
     goals: list[int] = []
     if config.lock and config.n_goals and (reach & region).any():
-        goals = _pick(rng, reach & region, 1).tolist()
+        goals = [int(order[(reach & region)[order]][0])]
         reach[goals] = False
-    goals += _pick(rng, reach, config.n_goals - len(goals)).tolist()
+    goals += order[reach[order]][: config.n_goals - len(goals)].tolist()
     protected = np.zeros(cells, dtype=bool)
     protected[start] = True
     if key >= 0:
         protected[path_to(free, key)] = True
     for goal in goals:
         protected[path_to(free, goal) if goal in free else path_to(with_key, goal)] = True
-    return _Plan(start, key, goals, protected)
+    return start, key, goals, protected
+
+
+def _draw_moves(dynamics: str, uniforms: np.ndarray) -> np.ndarray:
+    if dynamics == "identity":
+        return np.repeat(_IDENTITY[None], len(uniforms), axis=0)
+    if dynamics == "permute":
+        return _IDENTITY[np.argsort(uniforms[:, :4], axis=1)]
+    return _CHESS[np.argsort(uniforms, axis=1)[:, :4]]
+
+
+def generate_tasks(config: BoardConfig, uniforms: np.ndarray) -> TaskBatch:
+    """The tasks of ``config`` that the rows of ``uniforms`` (``[n, task_uniforms(config)]``, in [0, 1)) fix."""
+    uniforms = np.asarray(uniforms, dtype=np.float64)
+    width = task_uniforms(config)
+    if uniforms.ndim != 2 or uniforms.shape[1] != width:
+        raise ValueError(f"uniforms must have shape (n, {width}) for this config, got {uniforms.shape}")
+    size = config.size
+    n, cells = len(uniforms), size * size
+    rows = np.arange(n)
+    moves = _draw_moves(config.dynamics, uniforms[:, _MOVES:_PALETTE])
+    if config.palette:
+        palettes = np.argsort(uniforms[:, _PALETTE:_CORNER], axis=1)
+    else:
+        palettes = np.repeat(np.arange(N_TILES)[None], n, axis=0)
+    order_cells = np.argsort(uniforms[:, _ORDER:], axis=1)
+    order = _Order(order_cells, order_cells + (rows * cells)[:, None])
+    board = np.zeros((n, cells), dtype=np.int8)
+    region = np.zeros((n, cells), dtype=bool)
+    lock = np.full(n, -1, dtype=np.int64)
+    doors = None
+    if config.lock:
+        tables = _lock_tables(size, config.region_side)
+        locks = tables.door_in.shape[1]
+        corner = np.minimum((uniforms[:, _CORNER] * 4).astype(np.int64), 3)
+        position = np.minimum((uniforms[:, _LOCK] * locks).astype(np.int64), locks - 1)
+        region = tables.region[corner]
+        walls = tables.walls[corner]
+        board[rows[:, None], walls] = WALL
+        lock = walls[rows, position]
+        board[rows, lock] = LOCK
+        doors = (tables.door_in[corner, position], tables.door_out[corner, position])
+    if config.dynamics == "chess":
+        per_task = [_plan_search(config, order_cells[i], board[i], region[i], int(lock[i]), moves[i]) for i in range(n)]
+        plans = _Plans(
+            np.array([plan[0] for plan in per_task], dtype=np.int64),
+            np.array([plan[1] for plan in per_task], dtype=np.int64),
+            np.array([plan[2] for plan in per_task], dtype=np.int64).reshape(n, config.n_goals),
+            np.array([plan[3] for plan in per_task], dtype=bool).reshape(n, cells),
+        )
+    else:
+        plans = _plan_unit_moves(config, order, board, region, doors)
+    if config.lock:
+        board[rows, plans.key] = KEY
+    board[rows[:, None], plans.goals] = GOAL
+
+    open_cells = (board == NORMAL) & ~plans.protected
+    if config.n_teleporter_pairs:
+        teleporters = _take_mask(order, open_cells & ~region, 2 * config.n_teleporter_pairs, "teleporters")
+        board[teleporters] = TELEPORTER
+        open_cells &= ~teleporters
+    if config.lock:
+        open_cells &= _far(size, 3)[lock]  # no death or ice near the lock
+    for tile, fraction in ((DEATH, config.death_fraction), (ICE, config.ice_fraction)):
+        if config.count(fraction):
+            placed = _take_mask(order, open_cells, config.count(fraction), Tile(tile).name.lower())
+            board[placed] = tile
+            open_cells &= ~placed
+    if config.count(config.energy_fraction):
+        energy_cells = board == NORMAL
+        energy_cells[rows, plans.start] = False
+        board[_take_mask(order, energy_cells, config.count(config.energy_fraction), "energy")] = ENERGY
+    boards = board.reshape(n, size, size)
+    boards.flags.writeable = False
+    return TaskBatch(boards, plans.start, palettes, moves)
 
 
 def generate_task(config: BoardConfig, rng: np.random.Generator) -> KrazyTask:
-    """Draw one valid task of ``config`` from ``rng``."""
-    size = config.size
-    cells = size * size
-    moves = draw_moves(config.dynamics, rng)
-    palette = tuple(rng.permutation(N_TILES).tolist()) if config.palette else tuple(range(N_TILES))
-    board = np.zeros(cells, dtype=np.int8)
-    region = np.zeros(cells, dtype=bool)
-    lock = -1
-    if config.lock:
-        region, wall = corner_layout(size, config.region_side, int(rng.integers(4)))
-        lock = wall[int(rng.integers(len(wall) - 1))]  # never the elbow, which touches no region cell
-        board[list(wall)] = WALL
-        board[lock] = LOCK
-    picker = _Picker(rng, cells)
-    if set(moves) == set(IDENTITY_MOVES):
-        plan = _plan_unit_moves(config, picker, board, region, lock)
-    else:
-        plan = _plan_search(config, rng, board, region, lock, moves)
-    if plan.key >= 0:
-        board[plan.key] = KEY
-    board[plan.goals] = GOAL
-
-    open_cells = (board == NORMAL) & ~plan.protected
-    teleporters = picker.take(open_cells & ~region, 2 * config.n_teleporter_pairs)
-    board[np.sort(teleporters)] = TELEPORTER
-    open_cells[teleporters] = False
-    if lock >= 0:
-        open_cells &= ~manhattan_ball(size, lock, 2)  # no death or ice near the lock
-    for tile, fraction in ((DEATH, config.death_fraction), (ICE, config.ice_fraction)):
-        placed = picker.take(open_cells, config.count(fraction))
-        board[placed] = tile
-        open_cells[placed] = False
-    energy_cells = board == NORMAL
-    energy_cells[plan.start] = False
-    board[picker.take(energy_cells, config.count(config.energy_fraction))] = ENERGY
-    return KrazyTask.trusted(board.reshape(size, size), divmod(plan.start, size), palette, moves)
+    """Draw one valid task of ``config`` from ``rng`` (one row of :func:`task_uniforms` numbers)."""
+    return generate_tasks(config, rng.random((1, task_uniforms(config)))).task(0)
 
 
-__all__ = ["DYNAMICS", "BoardConfig", "generate_task"]
+__all__ = ["DYNAMICS", "BoardConfig", "TaskBatch", "generate_task", "generate_tasks", "task_uniforms"]

@@ -62,6 +62,16 @@ class MazeTask(FrozenKeyed):
         return cls(walls, start, goal, IDENTITY_MOVES if dynamics is None else check_moves(dynamics))
 
 
+class MazeBatch(list):
+    """Mazes drawn together (a list of :class:`MazeTask`)."""
+
+    def task(self, index: int) -> MazeTask:
+        return self[index]
+
+    def tasks(self) -> list[MazeTask]:
+        return list(self)
+
+
 @lru_cache(maxsize=16)
 def _interior_neighbours(size: int) -> tuple[tuple[int, ...], ...]:
     """For every flat cell, its 4-neighbours that lie inside the outer wall ring."""

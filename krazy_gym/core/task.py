@@ -5,6 +5,7 @@ from __future__ import annotations
 import textwrap
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 
@@ -47,6 +48,14 @@ class FrozenKeyed:
 
     _key: bytes
 
+    def __getattr__(self, name: str) -> Any:
+        # Tasks made by ``trusted`` compute their key when first compared or hashed.
+        if name != "_key":
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        key = self._make_key()
+        object.__setattr__(self, "_key", key)
+        return key
+
     def __eq__(self, other: object) -> bool:
         return type(other) is type(self) and self._key == other._key
 
@@ -59,7 +68,7 @@ class FrozenKeyed:
     def __setstate__(self, state: dict) -> None:
         for name, value in state.items():
             object.__setattr__(self, name, value)
-        self.__post_init__()  # type: ignore[attr-defined]
+        self.__post_init__()
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,13 +116,10 @@ class KrazyTask(FrozenKeyed):
     def trusted(
         cls, board: np.ndarray, start: tuple[int, int], palette: tuple[int, ...], moves: tuple[Move, ...]
     ) -> KrazyTask:
-        """A task from parts already known to be valid (the generator's), skipping the checks."""
+        """A task from parts already known to be valid (the generator's: a read-only ``int8`` board, tuples of
+        ints), skipping the checks."""
         task = object.__new__(cls)
-        board = board.astype(np.int8, copy=False)
-        board.flags.writeable = False
-        for name, value in (("board", board), ("start", start), ("palette", palette), ("moves", moves)):
-            object.__setattr__(task, name, value)
-        object.__setattr__(task, "_key", task._make_key())
+        task.__dict__.update(board=board, start=start, palette=palette, moves=moves)
         return task
 
     def _make_key(self) -> bytes:

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from krazy_gym.core.maze import MazeTask, generate_maze
+from krazy_gym.core.maze import MazeBatch, MazeTask, generate_maze
 from krazy_gym.core.observe import paint
 from krazy_gym.core.tiles import Tile
 from krazy_gym.envs.base import TaskEnv
@@ -75,11 +75,11 @@ class KrazyMazeEnv(TaskEnv):
         if task_seed is not None:
             self._np_random, self._np_random_seed = gym.utils.seeding.np_random(task_seed)
 
-    def draw_task(self) -> MazeTask:
-        return generate_maze(self.size, self.np_random, self.dynamics == "permute")
+    def draw_batch(self, n: int) -> MazeBatch:
+        return MazeBatch([generate_maze(self.size, self.np_random, self.dynamics == "permute") for _ in range(n)])
 
     def next_task(self, options: dict[str, Any] | None = None) -> MazeTask:
-        self._task = self._next_task(options)
+        self._advance_task(options)
         return self._task
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):

@@ -2,29 +2,77 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from krazy_gym.core.dynamics import Layout, compile_task, step_one, visited_fraction
-from krazy_gym.core.generate import BoardConfig, generate_task
+from krazy_gym.core.dynamics import (
+    Geometry,
+    LayoutBatch,
+    compile_task_list,
+    geometry,
+    step_one,
+    visited_fraction,
+)
+from krazy_gym.core.generate import BoardConfig, TaskBatch, generate_tasks, task_uniforms
 from krazy_gym.core.observe import (
+    WINDOW_BASE,
+    WINDOW_CELLS,
     encode_global,
     encode_image,
-    encode_local_one,
     global_obs_dim,
     image_tile_pixels,
     local_obs_dim,
     paint,
 )
 from krazy_gym.core.task import KrazyTask
-from krazy_gym.core.tiles import CONSUMABLE, TILE_CHARS, Tile
+from krazy_gym.core.tiles import CONSUMABLE, N_TILES, TILE_CHARS, Tile
 from krazy_gym.envs.base import TaskEnv
 
 OBS_MODES = ("local", "global", "image")
 RENDER_TILE_PIXELS = 24
+_CONSUMABLE = tuple(CONSUMABLE.tolist())
+
+
+class _Play(NamedTuple):
+    """One task as the single env steps it: Python lists where ``step_one`` reads, arrays where numpy does."""
+
+    board: list[int]  # padded board at reset
+    partner: list[int]
+    offsets: list[int]
+    start: int
+    codes: np.ndarray  # int8 [width**2], palette[board]
+    obs_index: np.ndarray | None  # intp [width**2, 10]: where a local observation has its ones, per cell
+    normal_code: int
+    present_types: int
+
+
+def _plays(layouts: LayoutBatch, obs_mode: str, geo: Geometry) -> list[_Play]:
+    n = len(layouts.starts)
+    if obs_mode == "local":
+        index = np.zeros((n, layouts.boards.shape[1], WINDOW_CELLS + 1), dtype=np.intp)
+        interior = geo.cell_to_padded
+        index[:, interior, :WINDOW_CELLS] = WINDOW_BASE + layouts.codes[:, interior[:, None] + geo.window]
+        index[:, interior, WINDOW_CELLS] = WINDOW_CELLS * N_TILES + np.arange(len(interior))
+        obs_index: list[np.ndarray | None] = list(index)
+    else:
+        obs_index = [None] * n
+    return [
+        _Play(*parts)
+        for parts in zip(
+            layouts.boards.tolist(),
+            layouts.partner.tolist(),
+            layouts.offsets.tolist(),
+            layouts.starts.tolist(),
+            layouts.codes,
+            obs_index,
+            layouts.palettes[:, Tile.NORMAL].tolist(),
+            layouts.present_types.tolist(),
+            strict=True,
+        )
+    ]
 
 
 class KrazyWorldEnv(TaskEnv):
@@ -141,7 +189,9 @@ class KrazyWorldEnv(TaskEnv):
             self.observation_space = spaces.Box(0.0, 1.0, (dim,), dtype=np.float32)
         if task_seed is not None:
             self._np_random, self._np_random_seed = gym.utils.seeding.np_random(task_seed)
-        self._layout: Layout | None = None
+        self._geometry = geometry(size)
+        self._play: _Play | None = None
+        self._play_task: KrazyTask | None = None
         if task is not None:
             self.set_task(task)
 
@@ -152,25 +202,36 @@ class KrazyWorldEnv(TaskEnv):
             raise ValueError(f"this env cannot draw tasks: {self._config_error}") from self._config_error
         return self._config
 
-    def draw_task(self) -> KrazyTask:
-        return generate_task(self.config, self.np_random)
+    def draw_batch(self, n: int) -> TaskBatch:
+        config = self.config
+        return generate_tasks(config, self.np_random.random((n, task_uniforms(config))))
 
-    def next_task(self, options: dict[str, Any] | None = None) -> tuple[KrazyTask, Layout]:
-        """The task (and its compiled layout) of the next episode: the fixed one, else a new draw."""
-        task = self._next_task(options)
-        if self._layout is None or task is not self._task:
-            self._layout = compile_task(task)
-        self._task = task
-        return task, self._layout
+    def next_task(self, options: dict[str, Any] | None = None) -> None:
+        """Make the next episode's task current (the fixed one, else the next of the stream) and load it."""
+        row = self._advance_task(options)
+        if row is None:
+            task = self._fixed_task
+            if self._play is None or task is not self._play_task:
+                self._play = _plays(compile_task_list([task]), self.obs_mode, self._geometry)[0]
+                self._play_task = task
+            return
+        batch, index = row
+        assert isinstance(batch, TaskBatch)
+        if batch.extra is None:  # compiled for resets once per batch
+            batch.extra = _plays(batch.layouts, self.obs_mode, self._geometry)
+        self._play, self._play_task = batch.extra[index], None
 
     # --- Gymnasium API ---------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        _, layout = self.next_task(options)
-        self._board = layout.board.tolist()
-        self._partner = layout.partner.tolist()
-        self._codes = layout.palette[layout.board]
-        self._pos = layout.start
+        self.next_task(options)
+        play = self._play
+        assert play is not None
+        self._board = list(play.board)
+        self._codes = play.codes.copy()
+        self._obs_index = play.obs_index
+        self._own_index = False  # copied on the first consumed tile of the episode
+        self._pos = play.start
         self._has_key = False
         self._energy = self.energy_budget
         self._steps = 0
@@ -179,20 +240,20 @@ class KrazyWorldEnv(TaskEnv):
         return self._observe(), self._info()
 
     def step(self, action):
-        layout = self._layout
-        if layout is None:
+        play = self._play
+        if play is None:
             raise RuntimeError("call reset() before step()")
         pos, self._has_key, self._energy, reward, died, entered, final = step_one(
             self._board,
-            self._partner,
-            int(layout.offsets[int(action)]),
+            play.partner,
+            play.offsets[int(action)],
             self._pos,
             self._has_key,
             self._energy,
             self.energy_replenish,
         )
-        if final >= 0 and CONSUMABLE[final]:
-            self._codes[pos] = layout.palette[Tile.NORMAL]
+        if final >= 0 and _CONSUMABLE[final]:
+            self._consume(pos, play.normal_code)
         self._pos = pos
         self._steps += 1
         self._goals += reward
@@ -207,39 +268,50 @@ class KrazyWorldEnv(TaskEnv):
             info["episode_stats"] = self.episode_stats(died)
         return self._observe(), float(reward), terminated, truncated, info
 
+    def _consume(self, pos: int, normal_code: int) -> None:
+        """The tile at ``pos`` turned normal: so does what the observations show of it."""
+        self._codes[pos] = normal_code
+        if self._obs_index is not None:
+            if not self._own_index:
+                self._obs_index, self._own_index = self._obs_index.copy(), True
+            # The cells whose 3x3 window holds `pos`, each at its own window position.
+            self._obs_index[pos - self._geometry.window, np.arange(WINDOW_CELLS)] = WINDOW_BASE + normal_code
+
     def episode_stats(self, died: bool) -> dict[str, float]:
-        assert self._layout is not None
+        assert self._play is not None
         return {
             "goals": float(self._goals),
             "death_tile_deaths": float(died),
-            "tile_types_visited": float(visited_fraction(self._visited, self._layout.present_types)),
+            "tile_types_visited": float(visited_fraction(self._visited, self._play.present_types)),
         }
 
     def _info(self) -> dict[str, Any]:
-        cell = int(self._layout.geometry.padded_to_cell[self._pos])  # type: ignore[union-attr]
-        return {"agent_pos": divmod(cell, self.size), "energy": self._energy, "has_key": self._has_key}
+        return {"agent_pos": self._geometry.row_col[self._pos], "energy": self._energy, "has_key": self._has_key}
 
     def _observe(self) -> np.ndarray:
-        geo = self._layout.geometry  # type: ignore[union-attr]
-        if self.obs_mode == "local":
-            return encode_local_one(self._codes, self._pos, self._has_key, self._energy, self.energy_budget, geo)
+        if self._obs_index is not None:
+            out = np.zeros(self.observation_space.shape, dtype=np.float32)
+            out[self._obs_index[self._pos]] = 1.0
+            out[-2] = self._has_key
+            out[-1] = min(self._energy / self.energy_budget, 1.0)
+            return out
         codes = self._codes[None]
         pos = np.array([self._pos])
         if self.obs_mode == "image":
-            return encode_image(codes, pos, geo)[0]
-        return encode_global(codes, pos, np.array([self._has_key]), np.array([self._energy]), self.energy_budget, geo)[
-            0
-        ]
+            return encode_image(codes, pos, self._geometry)[0]
+        return encode_global(
+            codes, pos, np.array([self._has_key]), np.array([self._energy]), self.energy_budget, self._geometry
+        )[0]
 
     def board(self) -> np.ndarray:
         """The current board (true tile codes; consumed tiles are normal)."""
-        geo = self._layout.geometry  # type: ignore[union-attr]
+        geo = self._geometry
         return np.array(self._board, dtype=np.int8)[geo.cell_to_padded].reshape(self.size, self.size)
 
     def render(self):
-        if self.render_mode is None or self._layout is None:
+        if self.render_mode is None or self._play is None:
             return None
-        cell = int(self._layout.geometry.padded_to_cell[self._pos])
+        cell = int(self._geometry.padded_to_cell[self._pos])
         if self.render_mode == "ansi":
             rows = [[TILE_CHARS[code] for code in row] for row in self.board()]
             rows[cell // self.size][cell % self.size] = "A"
