@@ -231,34 +231,26 @@ def path_to(parents: dict[int, int], target: int) -> list[int]:
     return cells
 
 
-class _Order(NamedTuple):
-    """One random order of the cells per task: placements take the first cells in it that qualify."""
-
-    cells: np.ndarray  # int64 [n, cells]
-    flat: np.ndarray  # the same as indices into a flattened [n, cells] array
-
-
-def _take(order: _Order, mask: np.ndarray, k: int) -> np.ndarray:
-    """``[n, k]``: per row, the first ``k`` cells of the order where ``mask`` holds (-1 where there are fewer)."""
-    hit = mask.reshape(-1)[order.flat]
-    rows = np.arange(len(hit))
-    out = np.empty((len(hit), k), dtype=np.int64)
+def _take(keys: np.ndarray, mask: np.ndarray, k: int) -> np.ndarray:
+    """``[n, k]``: per row, the ``k`` cells of ``mask`` with the smallest ``keys``, in the keys' order (-1 where
+    there are fewer): the first ``k`` qualifying cells in the random order of the cells that ``keys`` sets."""
+    masked = np.where(mask, keys, np.inf)
+    rows = np.arange(len(keys))
+    out = np.empty((len(keys), k), dtype=np.int64)
     for i in range(k):
-        first = hit.argmax(axis=1)
-        out[:, i] = np.where(hit[rows, first], order.cells[rows, first], -1)
-        hit[rows, first] = False
+        first = masked.argmin(axis=1)
+        out[:, i] = np.where(masked[rows, first] < np.inf, first, -1)
+        masked[rows, first] = np.inf
     return out
 
 
-def _take_mask(order: _Order, mask: np.ndarray, k: int, what: str) -> np.ndarray:
-    """bool ``[n, cells]``: per row, the first ``k`` cells of the order where ``mask`` holds."""
-    hit = mask.reshape(-1)[order.flat]
-    rank = np.cumsum(hit, axis=1, dtype=np.int16)
-    if (rank[:, -1] < k).any():
+def _take_mask(keys: np.ndarray, mask: np.ndarray, k: int, what: str) -> np.ndarray:
+    """bool ``[n, cells]``: per row, the ``k`` cells of ``mask`` with the smallest ``keys`` (as :func:`_take`)."""
+    masked = np.where(mask, keys, np.inf)
+    kth = np.partition(masked, k - 1, axis=1)[:, k - 1 : k]
+    if not np.isfinite(kth).all():
         _found(np.array([-1]), what)
-    chosen = np.empty_like(mask)
-    chosen.reshape(-1)[order.flat] = hit & (rank <= k)
-    return chosen
+    return masked <= kth
 
 
 def _found(cells: np.ndarray, what: str) -> np.ndarray:
@@ -321,7 +313,7 @@ class _Plans(NamedTuple):
 
 def _plan_unit_moves(
     config: BoardConfig,
-    order: _Order,
+    keys: np.ndarray,
     board: np.ndarray,
     region: np.ndarray,
     doors: tuple[np.ndarray, np.ndarray] | None,
@@ -331,7 +323,7 @@ def _plan_unit_moves(
     n, cells = board.shape
     rows = np.arange(n)
     corner = region | (board == WALL) | (board == LOCK)  # the walled corner square
-    start = _found(_take(order, ~corner, 1)[:, 0], "start")
+    start = _found(_take(keys, ~corner, 1)[:, 0], "start")
     candidates = (board == NORMAL) & (_far(size, config.min_goal_distance)[start])
     candidates[rows, start] = False
     route_from, route_to, route_forbidden = [], [], []
@@ -339,19 +331,19 @@ def _plan_unit_moves(
     if doors is not None:
         outside = ~corner
         outside[rows, start] = False
-        key = _found(_take(order, outside, 1)[:, 0], "key")
+        key = _found(_take(keys, outside, 1)[:, 0], "key")
         candidates[rows, key] = False
         route_from += [start, key]
         route_to += [key, doors[1]]
         route_forbidden += [corner, corner]
     if doors is not None and n_goals:
-        first = _take(order, candidates & region, 1)[:, 0]  # one goal behind the lock where one fits
+        first = _take(keys, candidates & region, 1)[:, 0]  # one goal behind the lock where one fits
         behind = first >= 0
         candidates[rows[behind], first[behind]] = False
-        rest = _take(order, candidates, n_goals)
+        rest = _take(keys, candidates, n_goals)
         goals = np.where(behind[:, None], np.concatenate([first[:, None], rest[:, :-1]], axis=1), rest)
     else:
-        goals = _take(order, candidates, n_goals)
+        goals = _take(keys, candidates, n_goals)
     _found(goals, "goals")
     door_in = start if doors is None else doors[0]
     for goal in goals.T:
@@ -450,8 +442,7 @@ def generate_tasks(config: BoardConfig, uniforms: np.ndarray) -> TaskBatch:
         palettes = np.argsort(uniforms[:, _PALETTE:_CORNER], axis=1)
     else:
         palettes = np.repeat(np.arange(N_TILES)[None], n, axis=0)
-    order_cells = np.argsort(uniforms[:, _ORDER:], axis=1)
-    order = _Order(order_cells, order_cells + (rows * cells)[:, None])
+    keys = uniforms[:, _ORDER:]  # the cells' random order: placements take the qualifying cells of least key
     board = np.zeros((n, cells), dtype=np.int8)
     region = np.zeros((n, cells), dtype=bool)
     lock = np.full(n, -1, dtype=np.int64)
@@ -468,7 +459,9 @@ def generate_tasks(config: BoardConfig, uniforms: np.ndarray) -> TaskBatch:
         board[rows, lock] = LOCK
         doors = (tables.door_in[corner, position], tables.door_out[corner, position])
     if config.dynamics == "chess":
-        per_task = [_plan_search(config, order_cells[i], board[i], region[i], int(lock[i]), moves[i]) for i in range(n)]
+        per_task = [
+            _plan_search(config, np.argsort(keys[i]), board[i], region[i], int(lock[i]), moves[i]) for i in range(n)
+        ]
         plans = _Plans(
             np.array([plan[0] for plan in per_task], dtype=np.int64),
             np.array([plan[1] for plan in per_task], dtype=np.int64),
@@ -476,27 +469,27 @@ def generate_tasks(config: BoardConfig, uniforms: np.ndarray) -> TaskBatch:
             np.array([plan[3] for plan in per_task], dtype=bool).reshape(n, cells),
         )
     else:
-        plans = _plan_unit_moves(config, order, board, region, doors)
+        plans = _plan_unit_moves(config, keys, board, region, doors)
     if config.lock:
         board[rows, plans.key] = KEY
     board[rows[:, None], plans.goals] = GOAL
 
     open_cells = (board == NORMAL) & ~plans.protected
     if config.n_teleporter_pairs:
-        teleporters = _take_mask(order, open_cells & ~region, 2 * config.n_teleporter_pairs, "teleporters")
+        teleporters = _take_mask(keys, open_cells & ~region, 2 * config.n_teleporter_pairs, "teleporters")
         board[teleporters] = TELEPORTER
         open_cells &= ~teleporters
     if config.lock:
         open_cells &= _far(size, 3)[lock]  # no death or ice near the lock
     for tile, fraction in ((DEATH, config.death_fraction), (ICE, config.ice_fraction)):
         if config.count(fraction):
-            placed = _take_mask(order, open_cells, config.count(fraction), Tile(tile).name.lower())
+            placed = _take_mask(keys, open_cells, config.count(fraction), Tile(tile).name.lower())
             board[placed] = tile
             open_cells &= ~placed
     if config.count(config.energy_fraction):
         energy_cells = board == NORMAL
         energy_cells[rows, plans.start] = False
-        board[_take_mask(order, energy_cells, config.count(config.energy_fraction), "energy")] = ENERGY
+        board[_take_mask(keys, energy_cells, config.count(config.energy_fraction), "energy")] = ENERGY
     boards = board.reshape(n, size, size)
     boards.flags.writeable = False
     return TaskBatch(boards, plans.start, palettes, moves)

@@ -9,7 +9,6 @@ import numpy as np
 from gymnasium import spaces
 
 from krazy_gym.core.dynamics import (
-    Geometry,
     LayoutBatch,
     compile_task_list,
     geometry,
@@ -44,21 +43,11 @@ class _Play(NamedTuple):
     offsets: list[int]
     start: int
     codes: np.ndarray  # int8 [width**2], palette[board]
-    obs_index: np.ndarray | None  # intp [width**2, 10]: where a local observation has its ones, per cell
     normal_code: int
     present_types: int
 
 
-def _plays(layouts: LayoutBatch, obs_mode: str, geo: Geometry) -> list[_Play]:
-    n = len(layouts.starts)
-    if obs_mode == "local":
-        index = np.zeros((n, layouts.boards.shape[1], WINDOW_CELLS + 1), dtype=np.intp)
-        interior = geo.cell_to_padded
-        index[:, interior, :WINDOW_CELLS] = WINDOW_BASE + layouts.codes[:, interior[:, None] + geo.window]
-        index[:, interior, WINDOW_CELLS] = WINDOW_CELLS * N_TILES + np.arange(len(interior))
-        obs_index: list[np.ndarray | None] = list(index)
-    else:
-        obs_index = [None] * n
+def _plays(layouts: LayoutBatch) -> list[_Play]:
     return [
         _Play(*parts)
         for parts in zip(
@@ -67,7 +56,6 @@ def _plays(layouts: LayoutBatch, obs_mode: str, geo: Geometry) -> list[_Play]:
             layouts.offsets.tolist(),
             layouts.starts.tolist(),
             layouts.codes,
-            obs_index,
             layouts.palettes[:, Tile.NORMAL].tolist(),
             layouts.present_types.tolist(),
             strict=True,
@@ -122,6 +110,7 @@ class KrazyWorldEnv(TaskEnv):
     metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
     task_class = KrazyTask
     task_noun = "task's board"
+    prefetch = 128
 
     def __init__(
         self,
@@ -190,6 +179,13 @@ class KrazyWorldEnv(TaskEnv):
         if task_seed is not None:
             self._np_random, self._np_random_seed = gym.utils.seeding.np_random(task_seed)
         self._geometry = geometry(size)
+        self._cells = self._geometry.padded_to_cell.tolist()
+        self._obs_dim = self.observation_space.shape[0] if obs_mode != "image" else 0
+        # Local observations: where the ones of each cell's observation lie (its 3x3 window's one-hot entries,
+        # then its cell's), rebuilt at every reset and patched where a tile is consumed.
+        self._window_cells = self._geometry.cell_to_padded[:, None] + self._geometry.window
+        self._obs_index = np.zeros((size * size, WINDOW_CELLS + 1), dtype=np.intp)
+        self._obs_index[:, WINDOW_CELLS] = WINDOW_CELLS * N_TILES + np.arange(size * size)
         self._play: _Play | None = None
         self._play_task: KrazyTask | None = None
         if task is not None:
@@ -212,13 +208,13 @@ class KrazyWorldEnv(TaskEnv):
         if row is None:
             task = self._fixed_task
             if self._play is None or task is not self._play_task:
-                self._play = _plays(compile_task_list([task]), self.obs_mode, self._geometry)[0]
+                self._play = _plays(compile_task_list([task]))[0]
                 self._play_task = task
             return
         batch, index = row
         assert isinstance(batch, TaskBatch)
         if batch.extra is None:  # compiled for resets once per batch
-            batch.extra = _plays(batch.layouts, self.obs_mode, self._geometry)
+            batch.extra = _plays(batch.layouts)
         self._play, self._play_task = batch.extra[index], None
 
     # --- Gymnasium API ---------------------------------------------------------------------------------------
@@ -229,8 +225,8 @@ class KrazyWorldEnv(TaskEnv):
         assert play is not None
         self._board = list(play.board)
         self._codes = play.codes.copy()
-        self._obs_index = play.obs_index
-        self._own_index = False  # copied on the first consumed tile of the episode
+        if self.obs_mode == "local":
+            np.add(self._codes.take(self._window_cells), WINDOW_BASE, out=self._obs_index[:, :WINDOW_CELLS])
         self._pos = play.start
         self._has_key = False
         self._energy = self.energy_budget
@@ -243,7 +239,7 @@ class KrazyWorldEnv(TaskEnv):
         play = self._play
         if play is None:
             raise RuntimeError("call reset() before step()")
-        pos, self._has_key, self._energy, reward, died, entered, final = step_one(
+        pos, has_key, energy, reward, died, entered, final = step_one(
             self._board,
             play.partner,
             play.offsets[int(action)],
@@ -254,16 +250,20 @@ class KrazyWorldEnv(TaskEnv):
         )
         if final >= 0 and _CONSUMABLE[final]:
             self._consume(pos, play.normal_code)
-        self._pos = pos
+        self._pos, self._has_key, self._energy = pos, has_key, energy
         self._steps += 1
         self._goals += reward
         for code in entered:
             self._visited |= 1 << code
-        terminated = died or self._energy <= 0
+        terminated = died or energy <= 0
         truncated = not terminated and self._steps >= self.max_episode_steps
-        info = self._info()
-        info["tiles_entered"] = tuple(entered)
-        info["death_tile"] = died
+        info = {
+            "agent_pos": self._geometry.row_col[pos],
+            "energy": energy,
+            "has_key": has_key,
+            "tiles_entered": tuple(entered),
+            "death_tile": died,
+        }
         if terminated or truncated:
             info["episode_stats"] = self.episode_stats(died)
         return self._observe(), float(reward), terminated, truncated, info
@@ -271,11 +271,11 @@ class KrazyWorldEnv(TaskEnv):
     def _consume(self, pos: int, normal_code: int) -> None:
         """The tile at ``pos`` turned normal: so does what the observations show of it."""
         self._codes[pos] = normal_code
-        if self._obs_index is not None:
-            if not self._own_index:
-                self._obs_index, self._own_index = self._obs_index.copy(), True
-            # The cells whose 3x3 window holds `pos`, each at its own window position.
-            self._obs_index[pos - self._geometry.window, np.arange(WINDOW_CELLS)] = WINDOW_BASE + normal_code
+        if self.obs_mode == "local":
+            # The cells whose 3x3 window holds `pos`, each seeing it at its own window position.
+            cells = self._geometry.padded_to_cell[pos - self._geometry.window]
+            inside = cells >= 0
+            self._obs_index[cells[inside], np.flatnonzero(inside)] = WINDOW_BASE[inside] + normal_code
 
     def episode_stats(self, died: bool) -> dict[str, float]:
         assert self._play is not None
@@ -289,9 +289,9 @@ class KrazyWorldEnv(TaskEnv):
         return {"agent_pos": self._geometry.row_col[self._pos], "energy": self._energy, "has_key": self._has_key}
 
     def _observe(self) -> np.ndarray:
-        if self._obs_index is not None:
-            out = np.zeros(self.observation_space.shape, dtype=np.float32)
-            out[self._obs_index[self._pos]] = 1.0
+        if self.obs_mode == "local":
+            out = np.zeros(self._obs_dim, dtype=np.float32)
+            out[self._obs_index[self._cells[self._pos]]] = 1.0
             out[-2] = self._has_key
             out[-1] = min(self._energy / self.energy_budget, 1.0)
             return out
