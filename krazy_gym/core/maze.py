@@ -1,4 +1,4 @@
-"""Krazy Maze: perfect 20x20 mazes drawn from the task seed, their tasks and their (batched) transitions."""
+"""Krazy Maze: perfect 20x20 mazes drawn from the task seed, many per numpy call, and their tasks."""
 
 from __future__ import annotations
 
@@ -10,6 +10,8 @@ import numpy as np
 
 from krazy_gym.core.task import FrozenKeyed, check_moves
 from krazy_gym.core.tiles import IDENTITY_MOVES
+
+_IDENTITY = np.array(IDENTITY_MOVES, dtype=np.int64)
 
 MIN_PATH, MAX_PATH = 5, 40
 
@@ -40,8 +42,10 @@ class MazeTask(FrozenKeyed):
         object.__setattr__(self, "start", start)
         object.__setattr__(self, "goal", goal)
         object.__setattr__(self, "moves", check_moves(self.moves))
-        key = walls.tobytes() + np.array(start + goal + sum(self.moves, ()), np.int8).tobytes()
-        object.__setattr__(self, "_key", key)
+        object.__setattr__(self, "_key", self._make_key())
+
+    def _make_key(self) -> bytes:
+        return self.walls.tobytes() + np.array(self.start + self.goal + sum(self.moves, ()), np.int8).tobytes()
 
     @property
     def size(self) -> int:
@@ -62,14 +66,137 @@ class MazeTask(FrozenKeyed):
         return cls(walls, start, goal, IDENTITY_MOVES if dynamics is None else check_moves(dynamics))
 
 
-class MazeBatch(list):
-    """Mazes drawn together (a list of :class:`MazeTask`)."""
+@dataclass
+class MazeBatch:
+    """Mazes drawn together, as arrays; :meth:`task` builds one as a :class:`MazeTask`."""
+
+    walls: np.ndarray  # bool [n, size, size], read-only
+    starts: np.ndarray  # int64 [n]: flat cell of each start
+    goals: np.ndarray  # int64 [n]: flat cell of each goal
+    moves: np.ndarray  # int64 [n, 4, 2]
+
+    def __len__(self) -> int:
+        return len(self.starts)
 
     def task(self, index: int) -> MazeTask:
-        return self[index]
+        size = self.walls.shape[1]
+        task = object.__new__(MazeTask)
+        task.__dict__.update(
+            walls=self.walls[index],
+            start=divmod(int(self.starts[index]), size),
+            goal=divmod(int(self.goals[index]), size),
+            moves=tuple(map(tuple, self.moves[index].tolist())),
+        )
+        return task
 
     def tasks(self) -> list[MazeTask]:
-        return list(self)
+        return [self.task(index) for index in range(len(self))]
+
+
+#: Rounds of random bits a maze draws; later rounds reuse them, rotated.
+MAZE_ROUNDS = 48
+#: Widest board the bit-row generator handles (one uint64 per row).
+MAX_BIT_SIZE = 62
+
+
+def maze_uniforms(size: int) -> int:
+    """How many uniform numbers in [0, 1) one maze of ``size`` is drawn from."""
+    return 2 + MAZE_ROUNDS * size + 2 + 4
+
+
+def _bits_to_cells(bits: np.ndarray, size: int) -> np.ndarray:
+    """bool ``[n, size * size]`` of bit rows ``[n, size]`` (bit ``c`` of row ``r`` is cell ``(r, c)``)."""
+    return ((bits[:, :, None] >> np.arange(size, dtype=np.uint64)) & np.uint64(1)).astype(bool).reshape(len(bits), -1)
+
+
+def _nth_cell(cells: np.ndarray, uniform: np.ndarray) -> np.ndarray:
+    """Per row, the ``floor(uniform * count)``-th set cell of ``cells`` in row-major order (-1 if none)."""
+    count = cells.sum(axis=1)
+    nth = np.minimum((uniform * count).astype(np.int64), np.maximum(count - 1, 0))
+    found = (np.cumsum(cells, axis=1, dtype=np.int32) > nth[:, None]).argmax(axis=1)
+    return np.where(count > 0, found, -1)
+
+
+def generate_mazes(size: int, uniforms: np.ndarray, permute_dynamics: bool = False) -> MazeBatch:
+    """The mazes that the rows of ``uniforms`` (``[n, maze_uniforms(size)]``) fix, all at once.
+
+    Each board is a row of bits per board row. Growth runs in parallel rounds from one first cell: a wall cell
+    inside the outer ring next to exactly one free cell may be carved (one edge, no cycle); each round carves
+    those of them whose random bit is set and that have no such neighbour (two carved side by side would close
+    a cycle), until none qualifies, so the free cells form a tree that no carving can extend. Then a start is
+    drawn among the free cells and a goal among those 5 to 40 steps from it (distances by breadth-first
+    dilation of bit rows).
+    """
+    uniforms = np.asarray(uniforms, dtype=np.float64)
+    width = maze_uniforms(size)
+    if uniforms.ndim != 2 or uniforms.shape[1] != width:
+        raise ValueError(f"uniforms must have shape (n, {width}) for size {size}, got {uniforms.shape}")
+    n = len(uniforms)
+    one, full = np.uint64(1), np.uint64((1 << size) - 1)
+    interior = np.zeros(size, dtype=np.uint64)
+    interior[1:-1] = np.uint64(((1 << (size - 2)) - 1) << 1)
+
+    def spread(bits: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The cells next to a cell of ``bits``: ``(above or below, left or right)``, and whether both."""
+        up, down = np.zeros_like(bits), np.zeros_like(bits)
+        up[:, 1:], down[:, :-1] = bits[:, :-1], bits[:, 1:]
+        left, right = (bits << one) & full, bits >> one
+        return up | down, left | right, (up & down) | (left & right)
+
+    randoms = (uniforms[:, 2 : 2 + MAZE_ROUNDS * size] * float(1 << size)).astype(np.uint64)
+    randoms = randoms.reshape(n, MAZE_ROUNDS, size).transpose(1, 0, 2).copy()
+    free = np.zeros((n, size), dtype=np.uint64)
+    first_row = 1 + np.minimum((uniforms[:, 0] * (size - 2)).astype(np.int64), size - 3)
+    first_col = 1 + np.minimum((uniforms[:, 1] * (size - 2)).astype(np.int64), size - 3)
+    free[np.arange(n), first_row] = one << first_col.astype(np.uint64)
+    for round_ in range(64 * size * size):  # far more than needed: every round with candidates carves w.p. > 0
+        vertical, horizontal, both = spread(free)
+        # Next to exactly one free cell: next to one at all, and not to two (same axis, or one on each).
+        candidates = interior & ~free & (vertical | horizontal) & ~(both | (vertical & horizontal))
+        if not candidates.any():
+            break
+        bits = randoms[round_ % MAZE_ROUNDS]
+        turn = np.uint64(round_ // MAZE_ROUNDS % size)
+        if turn:
+            bits = ((bits << turn) | (bits >> (np.uint64(size) - turn))) & full
+        chosen = candidates & bits
+        vertical, horizontal, _ = spread(chosen)
+        free |= chosen & ~(vertical | horizontal)
+    free_cells = _bits_to_cells(free, size)
+    start = _nth_cell(free_cells, uniforms[:, width - 6])
+    # Breadth-first dilation from the start: the cells 5 to 40 steps away (in a tree, one path to each).
+    reached = np.zeros((n, size), dtype=np.uint64)
+    rows = np.arange(n)
+    reached[rows, start // size] = one << (start % size).astype(np.uint64)
+    ring, targets = reached.copy(), np.zeros_like(reached)
+    for step in range(1, MAX_PATH + 1):
+        vertical, horizontal, _ = spread(ring)
+        ring = (vertical | horizontal) & free & ~reached
+        reached |= ring
+        if step >= MIN_PATH:
+            targets |= ring
+    goal = _nth_cell(_bits_to_cells(targets, size), uniforms[:, width - 5])
+    walls = ~free_cells
+    for index in np.flatnonzero(goal < 0).tolist():  # only on tiny boards: try the other starts in order
+        start[index], goal[index] = _fallback_pair(walls[index], size, int(start[index]), uniforms[index, width - 5])
+    if permute_dynamics:
+        moves = _IDENTITY[np.argsort(uniforms[:, width - 4 :], axis=1)]
+    else:
+        moves = np.repeat(_IDENTITY[None], n, axis=0)
+    walls = walls.reshape(n, size, size)
+    walls.flags.writeable = False
+    return MazeBatch(walls, start, goal, moves)
+
+
+def _fallback_pair(walls: np.ndarray, size: int, start: int, uniform: float) -> tuple[int, int]:
+    free = (~walls).tolist()
+    cells = np.flatnonzero(~walls).tolist()
+    at = cells.index(start)
+    for cell in cells[at:] + cells[:at]:
+        goals = [c for c, dist in flat_distances(free, size, cell).items() if MIN_PATH <= dist <= MAX_PATH]
+        if goals:
+            return cell, goals[min(int(uniform * len(goals)), len(goals) - 1)]
+    raise RuntimeError(f"no maze cell pair {MIN_PATH}-{MAX_PATH} steps apart on a {size}x{size} board")
 
 
 @lru_cache(maxsize=16)
@@ -132,8 +259,31 @@ def distances(walls: np.ndarray, source: tuple[int, int]) -> dict[tuple[int, int
     return {divmod(cell, size): dist for cell, dist in found.items()}
 
 
+def draw_mazes(size: int, rng: np.random.Generator, n: int, permute_dynamics: bool = False) -> MazeBatch:
+    """``n`` maze tasks from ``rng``: perfect mazes, each with a start and a goal 5 to 40 steps apart.
+
+    Boards up to :data:`MAX_BIT_SIZE` wide come from :func:`generate_mazes`, one row of :func:`maze_uniforms`
+    numbers each; wider ones from a scalar growth, one maze after the other.
+    """
+    if size <= MAX_BIT_SIZE:
+        return generate_mazes(size, rng.random((n, maze_uniforms(size))), permute_dynamics)
+    mazes = [_generate_maze_scalar(size, rng, permute_dynamics) for _ in range(n)]
+    walls = np.array([maze.walls for maze in mazes], dtype=bool).reshape(n, size, size)
+    walls.flags.writeable = False
+    return MazeBatch(
+        walls,
+        np.array([maze.start[0] * size + maze.start[1] for maze in mazes], dtype=np.int64),
+        np.array([maze.goal[0] * size + maze.goal[1] for maze in mazes], dtype=np.int64),
+        np.array([maze.moves for maze in mazes], dtype=np.int64).reshape(n, 4, 2),
+    )
+
+
 def generate_maze(size: int, rng: np.random.Generator, permute_dynamics: bool = False) -> MazeTask:
-    """Draw a maze task: a perfect maze, a start and a goal 5 to 40 steps apart along the maze."""
+    """Draw one maze task (as :func:`draw_mazes`)."""
+    return draw_mazes(size, rng, 1, permute_dynamics).task(0)
+
+
+def _generate_maze_scalar(size: int, rng: np.random.Generator, permute_dynamics: bool) -> MazeTask:
     walls = carve_perfect_maze(size, rng)
     free_cells = np.flatnonzero(~walls)
     free = (~walls).reshape(-1).tolist()

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from krazy_gym.core.maze import MazeBatch, MazeTask, generate_maze
+from krazy_gym.core.maze import MazeBatch, MazeTask, draw_mazes
 from krazy_gym.core.observe import paint
 from krazy_gym.core.tiles import Tile
 from krazy_gym.envs.base import TaskEnv
@@ -46,6 +46,7 @@ class KrazyMazeEnv(TaskEnv):
     metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
     task_class = MazeTask
     task_noun = "maze"
+    prefetch = 128
 
     def __init__(
         self,
@@ -72,28 +73,32 @@ class KrazyMazeEnv(TaskEnv):
         self.action_space = spaces.Discrete(4)
         self.observation_space = spaces.Box(0.0, 1.0, (maze_obs_dim(size),), dtype=np.float32)
         self.window = np.array([dr * size + dc for dr in (-1, 0, 1) for dc in (-1, 0, 1)])
+        self._offsets: list[int] | None = None
         if task_seed is not None:
             self._np_random, self._np_random_seed = gym.utils.seeding.np_random(task_seed)
 
     def draw_batch(self, n: int) -> MazeBatch:
-        return MazeBatch([generate_maze(self.size, self.np_random, self.dynamics == "permute") for _ in range(n)])
-
-    def next_task(self, options: dict[str, Any] | None = None) -> MazeTask:
-        self._advance_task(options)
-        return self._task
+        return draw_mazes(self.size, self.np_random, n, self.dynamics == "permute")
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        task = self.next_task(options)
-        self._walls = task.walls.reshape(-1)
-        self._offsets = [dr * self.size + dc for dr, dc in task.moves]
-        self._goal = task.goal[0] * self.size + task.goal[1]
-        self._pos = task.start[0] * self.size + task.start[1]
+        row = self._advance_task(options)
+        if row is None:
+            task = self._fixed_task
+            walls, moves, goal, start = task.walls, task.moves, task.goal, task.start
+            self._goal, self._pos = goal[0] * self.size + goal[1], start[0] * self.size + start[1]
+        else:  # read from the batch's arrays
+            batch, index = row
+            assert isinstance(batch, MazeBatch)
+            walls, moves = batch.walls[index], batch.moves[index].tolist()
+            self._goal, self._pos = int(batch.goals[index]), int(batch.starts[index])
+        self._walls = walls.reshape(-1)
+        self._offsets = [dr * self.size + dc for dr, dc in moves]
         self._steps = 0
         return self._observe(), {"agent_pos": divmod(self._pos, self.size)}
 
     def step(self, action):
-        if self._task is None:
+        if self._offsets is None:
             raise RuntimeError("call reset() before step()")
         target = self._pos + self._offsets[int(action)]
         reward = 0.0
