@@ -2,11 +2,13 @@
 
     python -m krazy_gym.benchmark [--steps 20000] [--repeats 5]
 
-For KrazyWorld-v0 and KrazyMaze-v0: one env through ``gym.make`` (a new task at every reset, as registered,
-and with one task fixed, the meta-RL regime), and the batched vector env at 64 and 1024 sub-envs, each
-sub-env on its own fixed task; as references, ``FrozenLake-v1`` (8x8) in SB3's ``DummyVecEnv`` with 32 envs
-and one ``FrozenLake-v1`` env, and one ``MiniGrid-DoorKey-8x8-v0`` env if minigrid is installed. Actions are
-uniform random; every figure is the median over ``--repeats`` interleaved rounds of env steps per second.
+For KrazyWorld-v0 and KrazyMaze-v0, in both task regimes (one task fixed per env, the meta-RL regime; a new
+task drawn at every reset, as registered, the regime of plain multi-task RL): one env through ``gym.make``,
+and the batched vector env at 64 and 1024 sub-envs. As references, ``FrozenLake-v1`` (8x8) in SB3's
+``DummyVecEnv`` with 32 envs (for the batched envs) and one ``FrozenLake-v1`` env (for the single ones), and
+one ``MiniGrid-DoorKey-8x8-v0`` env if minigrid is installed. Actions are uniform random; every figure is the
+median over ``--repeats`` interleaved rounds of env steps per second, and every ratio is to FrozenLake
+measured in the same run.
 """
 
 from __future__ import annotations
@@ -59,11 +61,15 @@ def vec_env(venv: VecEnv) -> Measure:
     return run
 
 
-def krazy_vec_env(env_id: str, n_envs: int) -> VecEnv:
+def krazy_vec_env(env_id: str, n_envs: int, fixed_tasks: bool = True) -> VecEnv:
     venv = krazy_gym.make_vec_env(env_id, n_envs=n_envs, seed=0)
-    for index, task in enumerate(venv.env_method("sample_tasks", 1)):
-        venv.env_method("set_task", task[0], indices=[index])
+    if fixed_tasks:
+        for index, task in enumerate(venv.env_method("sample_tasks", 1)):
+            venv.env_method("set_task", task[0], indices=[index])
     return venv
+
+
+REGIMES = {"fixed task": True, "new task every reset": False}
 
 
 def measures() -> dict[str, Measure]:
@@ -80,10 +86,10 @@ def measures() -> dict[str, Measure]:
     except ImportError:
         pass
     for env_id in ("KrazyWorld-v0", "KrazyMaze-v0"):
-        table[f"{env_id}, gym.make, new task every reset"] = single_env(env_id)
-        table[f"{env_id}, gym.make, fixed task"] = single_env(env_id, fixed_task=True)
-        for n_envs in (64, 1024):
-            table[f"{env_id}, batched x{n_envs}"] = vec_env(krazy_vec_env(env_id, n_envs))
+        for regime, fixed in REGIMES.items():
+            table[f"{env_id}, gym.make, {regime}"] = single_env(env_id, fixed_task=fixed)
+            for n_envs in (64, 1024):
+                table[f"{env_id}, batched x{n_envs}, {regime}"] = vec_env(krazy_vec_env(env_id, n_envs, fixed))
     return table
 
 
@@ -100,10 +106,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     medians = {name: statistics.median(values) for name, values in samples.items()}
     lake_single = medians["FrozenLake-v1 8x8, gym.make"]
     lake_vec = medians["FrozenLake-v1 8x8, DummyVecEnv x32"]
-    print(f"{'env':<48} {'steps/s':>12} {'vs FrozenLake':>14}")
+    print(f"{'env':<58} {'steps/s':>12} {'vs FrozenLake':>14}")
     for name, value in medians.items():
         reference = lake_vec if ("batched" in name or "DummyVecEnv" in name) else lake_single
-        print(f"{name:<48} {value:>12,.0f} {value / reference:>13.2f}x")
+        print(f"{name:<58} {value:>12,.0f} {value / reference:>13.2f}x")
     print(
         "(batched envs are compared with FrozenLake in DummyVecEnv x32, single envs with one FrozenLake env; "
         f"medians of {args.repeats} rounds of {args.steps} steps)"

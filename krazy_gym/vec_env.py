@@ -3,7 +3,8 @@
 Each sub-env keeps a plain env object as its task source (its own seeded task stream, fixed task, config), so
 ``env_method("set_task", task, indices=[i])`` and the other protocol calls work as on any SB3 ``VecEnv`` and
 a sub-env draws exactly the tasks that the single env with the same seed draws. The stepping itself is
-batched (:func:`krazy_gym.core.dynamics.step_many`) and matches the single env step for step.
+batched (:func:`krazy_gym.core.dynamics.step_many`) and matches the single env step for step; so is task
+drawing: sub-envs that need new tasks draw them ahead together, many per numpy call.
 """
 
 from __future__ import annotations
@@ -174,9 +175,9 @@ class TaskVecEnv(VecEnv):
 class KrazyWorldVecEnv(TaskVecEnv):
     """Batched :class:`~krazy_gym.KrazyWorldEnv`: ``n`` boards stepped by one call of numpy operations.
 
-    New tasks are drawn and compiled many per numpy call: when a sub-env without a fixed task has no task
-    drawn ahead, every such sub-env draws up to :attr:`refill` tasks ahead from its own stream, all of them in
-    one batch (each sub-env's stream stays what the single env with its seed draws).
+    New tasks are drawn and compiled many per numpy call: the sub-envs of a reset that have no task drawn
+    ahead each draw :attr:`refill` tasks ahead from their own streams, all of them in one batch, whose compiled
+    rows wait in the vec env's arrays (each sub-env's stream stays what the single env with its seed draws).
     """
 
     envs: list[KrazyWorldEnv]  # type: ignore[assignment]
