@@ -5,8 +5,9 @@ from collections import deque
 import numpy as np
 import pytest
 
-from krazy_gym import KrazyWorldEnv, Tile
-from krazy_gym.core.generate import BoardConfig, generate_task
+from krazy_gym import KrazyMazeEnv, KrazyWorldEnv, Tile
+from krazy_gym.core.generate import BoardConfig, generate_task, generate_tasks, task_uniforms
+from krazy_gym.core.maze import generate_mazes, maze_uniforms
 from krazy_gym.registration import ENV_TABLE
 
 from .helpers import check_valid
@@ -130,3 +131,35 @@ def test_small_board_configs():
     for seed in range(300):
         config = BoardConfig(size=7, n_goals=2, death_fraction=0.05, ice_fraction=0.05, energy_fraction=0.05)
         check_valid(generate_task(config, np.random.default_rng(seed)))
+
+
+@pytest.mark.parametrize("env_id", WORLD_IDS)
+def test_a_batch_draws_the_tasks_its_rows_draw_one_by_one(env_id):
+    config = config_of(env_id)
+    rows = np.random.default_rng(3).random((40 if "Chess" not in env_id else 8, task_uniforms(config)))
+    batch = generate_tasks(config, rows)
+    assert batch.tasks() == [generate_tasks(config, rows[i : i + 1]).task(0) for i in range(len(rows))]
+    assert len(set(batch.tasks())) == len(rows)
+
+
+def test_a_maze_batch_draws_the_mazes_its_rows_draw_one_by_one():
+    rows = np.random.default_rng(3).random((30, maze_uniforms(20)))
+    batch = generate_mazes(20, rows, permute_dynamics=True)
+    assert batch.tasks() == [generate_mazes(20, rows[i : i + 1], True).task(0) for i in range(len(rows))]
+    assert len({task.walls.tobytes() for task in batch.tasks()}) == len(rows)
+
+
+@pytest.mark.parametrize("env_class", [KrazyWorldEnv, KrazyMazeEnv])
+def test_the_task_stream_does_not_depend_on_how_it_is_drawn(env_class):
+    """Resets draw tasks ahead in batches; sample_tasks, one by one or at once, continues the same stream."""
+    by_resets = env_class(task_seed=5)
+    seen = []
+    for _ in range(env_class.prefetch + 3):  # past the first batch drawn ahead
+        by_resets.reset()
+        seen.append(by_resets.get_task())
+    seen += by_resets.sample_tasks(4)
+    at_once = env_class(task_seed=5).sample_tasks(len(seen))
+    one_by_one = env_class(task_seed=5)
+    assert seen == at_once == [one_by_one.sample_tasks(1)[0] for _ in seen]
+    by_resets.reset(seed=5)  # re-seeding discards the tasks drawn ahead
+    assert by_resets.get_task() == seen[0]

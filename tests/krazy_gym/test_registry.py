@@ -129,6 +129,9 @@ def test_batched_env_equals_the_single_env_step_for_step(env_id, fixed_tasks):
     assert finished > 20
     if fixed_tasks:
         assert batched.env_method("get_task") == tasks
+    else:  # drawing ahead in batches leaves each sub-env's stream where the single env's is
+        assert batched.env_method("get_task") == reference.env_method("get_task")
+        assert batched.env_method("sample_tasks", 3) == reference.env_method("sample_tasks", 3)
 
 
 def test_batched_env_records_episodes_like_monitor():

@@ -81,3 +81,18 @@ def test_every_maze_is_perfect_with_start_and_goal_5_to_40_steps_apart():
         assert MIN_PATH <= reached[task.goal] <= MAX_PATH
         assert task.moves == IDENTITY_MOVES
     assert len({task.walls.tobytes() for task in env.sample_tasks(50)}) == 50
+
+
+def test_mazes_wider_than_the_bit_rows_come_from_the_scalar_growth():
+    from krazy_gym.core.maze import MAX_BIT_SIZE
+
+    size = MAX_BIT_SIZE + 2
+    for task in KrazyMazeEnv(size=size, task_seed=0).sample_tasks(2):
+        free = {(int(r), int(c)) for r, c in np.argwhere(~task.walls)}
+        edges = sum(1 for r, c in free for dr, dc in ((1, 0), (0, 1)) if (r + dr, c + dc) in free)
+        reached = distances(task.walls, task.start)
+        assert set(reached) == free and edges == len(free) - 1
+        assert MIN_PATH <= reached[task.goal] <= MAX_PATH
+    venv = krazy_gym.make_vec_env("KrazyMaze-v0", n_envs=2, seed=0, size=size)
+    assert venv.reset().shape == (2, 9 + size * size)
+    venv.step(np.zeros(2, dtype=int))
