@@ -255,29 +255,52 @@ class KrazyWorldVecEnv(TaskVecEnv):
         # A sub-env whose fixed task is loaded needs no Python work; others take their next task.
         todo = indices[~self._fixed_loaded[indices]].tolist()
         if todo:
-            envs = self.envs
-            dry = [index for index in todo if envs[index]._fixed_task is None and not envs[index].kept_count()]
-            if dry:
-                self._draw_ahead(dry)
+            envs, sources, loaded = self.envs, self._ahead_source, self._loaded
             ahead: list[int] = []
             slots: list[int] = []
-            others: list[tuple[int, KrazyTask]] = []  # fixed tasks, and tasks the sub-env drew itself
+            dry: list[int] = []
+            rest: list[int] = []
             for index in todo:
                 env = envs[index]
-                row = env._advance_task()
-                if row is None:
-                    self._fixed_loaded[index] = True
-                    if env._fixed_task is not self._loaded[index]:
-                        others.append((index, env._fixed_task))
-                        self._loaded[index] = env._fixed_task
-                    continue
-                self._loaded[index] = None
-                source = self._ahead_source[index]
-                if source is not None and source[0] is row[0]:
+                if env._fixed_task is None:
+                    source = sources[index]
+                    # The next row of what this vec env drew ahead for the sub-env: TaskEnv.next_row, inlined.
+                    if (
+                        source is not None
+                        and env._kept is source[0]
+                        and env._kept_rng is env._np_random
+                        and env._kept_next < env._kept_stop
+                    ):
+                        row = env._kept_next
+                        env._kept_next = row + 1
+                        env._task_object, env._task_row = None, (source[0], row)
+                        ahead.append(index)
+                        slots.append(row - source[1])
+                        loaded[index] = None
+                        continue
+                    if not env.kept_count():
+                        dry.append(index)
+                        continue
+                rest.append(index)
+            if dry:
+                self._draw_ahead(dry)
+                for index in dry:
+                    env = envs[index]
+                    batch, row = env._advance_task()  # type: ignore[misc]
                     ahead.append(index)
-                    slots.append(row[1] - source[1])
-                else:
-                    others.append((index, env._task))
+                    slots.append(row - sources[index][1])  # type: ignore[index]
+                    loaded[index] = None
+            others: list[tuple[int, KrazyTask]] = []  # fixed tasks, and tasks the sub-env drew itself
+            for index in rest:
+                env = envs[index]
+                if env._advance_task() is None:
+                    self._fixed_loaded[index] = True
+                    if env._fixed_task is not loaded[index]:
+                        others.append((index, env._fixed_task))
+                        loaded[index] = env._fixed_task
+                    continue
+                loaded[index] = None
+                others.append((index, env._task))
             if ahead:
                 targets, where = np.array(ahead), (np.array(ahead), np.array(slots))
                 for name, array in self._ahead.items():

@@ -10,6 +10,7 @@ import pytest
 import torch as th
 
 import krazy_gym
+from krazy_gym import KrazyTask
 from sb3_meta import EMAML, MAML, evaluate_meta_policy
 
 TINY = {"n_tasks": 2, "n_steps_per_task": 24, "envs_per_task": 2, "eval_freq": 0, "meta_steps": 1}
@@ -23,10 +24,12 @@ def innermost(venv: object) -> object:
 
 @pytest.mark.parametrize("algo", [MAML, EMAML])
 def test_krazy_world_local_observations(algo: type[MAML], tmp_path: Path) -> None:
-    model = algo("MlpPolicy", "KrazyWorld-v0", seed=0, **TINY)
+    # 100 steps per sub-env, the env's horizon: every task's post-update batch ends an episode (energy tiles can
+    # make an episode outlast a shorter batch), so the heuristics below exist whatever tasks the stream draws.
+    model = algo("MlpPolicy", "KrazyWorld-v0", seed=0, **{**TINY, "n_steps_per_task": 200})
     assert type(innermost(model.env)).__name__ == "KrazyWorldVecEnv"  # krazy_gym's batched env
-    model.learn(96)
-    assert model.num_timesteps == 96
+    model.learn(800)
+    assert model.num_timesteps == 800  # pre- and post-update samples of both tasks
     tasks = model.held_out_tasks()[:3]
     report = evaluate_meta_policy(model, tasks)
     assert report.pre_update_returns is not None and report.pre_update_returns.shape == (3,)
@@ -53,9 +56,12 @@ def test_krazy_world_images_with_cnn_policy() -> None:
     task = model.held_out_tasks()[0]
     env = gym.make("KrazyWorld-Image-v0")
     obs, _ = env.reset(seed=0, options={"task": task})
-    adapted = model.adapt(task, seed=0)
-    action, _ = adapted.predict(obs, deterministic=True)
+    action, _ = model.adapt(task, seed=0).predict(obs, deterministic=True)
     assert env.action_space.contains(int(action))
+    # A board of goals: every pre-update episode collects some, so the inner step must move the parameters (on a
+    # drawn task a short random batch may collect none, and then there is no gradient to follow).
+    goals = KrazyTask.from_ascii(["A" + "G" * 9] + ["G" * 10] * 9)
+    adapted = model.adapt(goals, seed=0)
     assert any(not th.equal(a, b) for a, b in zip(adapted.parameters(), model.policy.parameters(), strict=True))
 
 
