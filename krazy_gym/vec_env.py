@@ -3,7 +3,8 @@
 Each sub-env keeps a plain env object as its task source (its own seeded task stream, fixed task, config), so
 ``env_method("set_task", task, indices=[i])`` and the other protocol calls work as on any SB3 ``VecEnv`` and
 a sub-env draws exactly the tasks that the single env with the same seed draws. The stepping itself is
-batched (:func:`krazy_gym.core.dynamics.step_many`) and matches the single env step for step.
+batched (:func:`krazy_gym.core.dynamics.step_many`) and matches the single env step for step; so is task
+drawing: sub-envs that need new tasks draw them ahead together, many per numpy call.
 """
 
 from __future__ import annotations
@@ -19,9 +20,12 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from krazy_gym.core.dynamics import Geometry, Layout, step_many, visited_fraction
+from krazy_gym.core.dynamics import Geometry, compile_task_list, compile_tasks, geometry, step_many, visited_fraction
+from krazy_gym.core.generate import TaskBatch, generate_tasks, task_uniforms
+from krazy_gym.core.maze import MAX_BIT_SIZE, MazeBatch, MazeTask, draw_mazes, generate_mazes, maze_uniforms
 from krazy_gym.core.observe import encode_global, encode_image, encode_local
-from krazy_gym.core.tiles import Tile
+from krazy_gym.core.task import KrazyTask
+from krazy_gym.core.tiles import N_TILES, Tile
 from krazy_gym.envs.krazy_maze import KrazyMazeEnv
 from krazy_gym.envs.krazy_world import KrazyWorldEnv
 from krazy_gym.registration import ENV_TABLE
@@ -169,21 +173,37 @@ class TaskVecEnv(VecEnv):
 
 
 class KrazyWorldVecEnv(TaskVecEnv):
-    """Batched :class:`~krazy_gym.KrazyWorldEnv`: ``n`` boards stepped by one call of numpy operations."""
+    """Batched :class:`~krazy_gym.KrazyWorldEnv`: ``n`` boards stepped by one call of numpy operations.
+
+    New tasks are drawn and compiled many per numpy call: the sub-envs of a reset that have no task drawn
+    ahead each draw :attr:`refill` tasks ahead from their own streams, all of them in one batch, whose compiled
+    rows wait in the vec env's arrays (each sub-env's stream stays what the single env with its seed draws).
+    """
 
     envs: list[KrazyWorldEnv]  # type: ignore[assignment]
+    #: Tasks each sub-env keeps drawn ahead after a refill.
+    refill = 16
 
     def __init__(self, envs: Sequence[KrazyWorldEnv], seed: int | None = None, step_info: bool = False) -> None:
         super().__init__(envs, seed=seed, step_info=step_info)
         first = self.envs[0]
-        if any(env._config != first._config or env.obs_mode != first.obs_mode for env in self.envs):
+        if any(
+            env._config != first._config or env.obs_mode != first.obs_mode or env.size != first.size
+            for env in self.envs
+        ):
             raise ValueError("all sub-envs of a KrazyWorldVecEnv must share one configuration")
         self.obs_mode = first.obs_mode
         self.energy_budget = first.energy_budget
         self.energy_replenish = first.energy_replenish
-        self.geometry: Geometry | None = None
-        n = self.num_envs
-        self._layouts: list[Layout | None] = [None] * n
+        self.geometry: Geometry = geometry(first.size)
+        n, cells = self.num_envs, self.geometry.width**2
+        self._loaded: list[KrazyTask | None] = [None] * n
+        self._init_board = np.zeros((n, cells), dtype=np.int8)
+        self._init_codes = np.zeros((n, cells), dtype=np.int8)
+        self._board = np.zeros((n, cells), dtype=np.int8)
+        self._codes = np.zeros((n, cells), dtype=np.int8)
+        self._partner = np.zeros((n, cells), dtype=np.int32)
+        self._offsets = np.zeros((n, 4), dtype=np.int64)
         # The integer state in one array, so that a reset restores it in one operation; rows: position, energy,
         # goals collected, tile types visited (bits). `_initial` holds each row's value at an episode's start.
         self._state = np.zeros((4, n), dtype=np.int64)
@@ -193,44 +213,103 @@ class KrazyWorldVecEnv(TaskVecEnv):
         self._pos, self._energy, self._goals, self._visited = self._state
         self._has_key = np.zeros(n, dtype=bool)
         self._present = np.zeros(n, dtype=np.int64)
-        self._normal_code = np.zeros(n, dtype=np.int8)
+        self._palette = np.zeros((n, N_TILES), dtype=np.int8)
+        self._start = self._initial[0]  # a view: loading a task sets its start
         self._fixed_loaded = np.zeros(n, dtype=bool)
+        # Each sub-env's task as loaded, by LayoutBatch field, and the compiled tasks drawn ahead, per slot.
+        self._slot_arrays = {
+            "boards": self._init_board,
+            "codes": self._init_codes,
+            "partner": self._partner,
+            "offsets": self._offsets,
+            "starts": self._start,
+            "present_types": self._present,
+            "palettes": self._palette,
+        }
+        self._ahead = {
+            name: np.zeros((n, self.refill, *array.shape[1:]), dtype=array.dtype)
+            for name, array in self._slot_arrays.items()
+        }
+        self._ahead_source: list[tuple[TaskBatch, int] | None] = [None] * n  # the batch and its first row
 
     def _touch(self, indices: np.ndarray) -> None:
         self._fixed_loaded[indices] = False
 
-    def _allocate(self, layout: Layout) -> None:
-        self.geometry = layout.geometry
-        cells = layout.board.size
-        n = self.num_envs
-        self._init_board = np.zeros((n, cells), dtype=np.int8)
-        self._init_codes = np.zeros((n, cells), dtype=np.int8)
-        self._board = np.zeros((n, cells), dtype=np.int8)
-        self._codes = np.zeros((n, cells), dtype=np.int8)
-        self._partner = np.zeros((n, cells), dtype=np.int64)
-        self._landing = np.zeros((n, 8 * cells), dtype=np.int64)
-        self._entered = np.zeros((n, 8 * cells), dtype=np.int8)
+    def _draw_ahead(self, indices: list[int]) -> None:
+        """Sub-envs ``indices`` draw :attr:`refill` tasks ahead each from their own streams, in one batch, and
+        their compiled rows wait in the ``_ahead`` arrays, slot ``i`` holding the ``i``-th."""
+        envs = [self.envs[index] for index in indices]
+        config = envs[0].config
+        refill, width = self.refill, task_uniforms(config)
+        batch = generate_tasks(config, np.concatenate([env.np_random.random((refill, width)) for env in envs]))
+        layouts = compile_tasks(batch.boards, batch.starts, batch.palettes, batch.moves)
+        targets = np.array(indices)
+        for name, array in self._ahead.items():
+            values = getattr(layouts, name)
+            array[targets] = values.reshape(len(envs), refill, *values.shape[1:])
+        for position, (index, env) in enumerate(zip(indices, envs, strict=True)):
+            env.keep(batch, position * refill, (position + 1) * refill)
+            self._ahead_source[index] = (batch, position * refill)
 
     def _load(self, indices: np.ndarray) -> None:
-        # A sub-env whose fixed task is loaded needs no Python work; others ask their env for the next task.
-        for index in indices[~self._fixed_loaded[indices]].tolist():
-            env = self.envs[index]
-            _, layout = env.next_task()
-            self._fixed_loaded[index] = env._fixed_task is not None
-            if layout is self._layouts[index]:
-                continue
-            if self.geometry is None:
-                self._allocate(layout)
-            self._layouts[index] = layout
-            self._init_board[index] = layout.board
-            self._init_codes[index] = layout.palette[layout.board]
-            self._partner[index] = layout.partner
-            landing, entered = layout.moves
-            self._landing[index] = landing.reshape(-1)
-            self._entered[index] = entered.reshape(-1)
-            self._initial[0, index] = layout.start
-            self._present[index] = layout.present_types
-            self._normal_code[index] = layout.palette[Tile.NORMAL]
+        # A sub-env whose fixed task is loaded needs no Python work; others take their next task.
+        todo = indices[~self._fixed_loaded[indices]].tolist()
+        if todo:
+            envs, sources, loaded = self.envs, self._ahead_source, self._loaded
+            ahead: list[int] = []
+            slots: list[int] = []
+            dry: list[int] = []
+            rest: list[int] = []
+            for index in todo:
+                env = envs[index]
+                if env._fixed_task is None:
+                    source = sources[index]
+                    # The next row of what this vec env drew ahead for the sub-env: TaskEnv.next_row, inlined.
+                    if (
+                        source is not None
+                        and env._kept is source[0]
+                        and env._kept_rng is env._np_random
+                        and env._kept_next < env._kept_stop
+                    ):
+                        row = env._kept_next
+                        env._kept_next = row + 1
+                        env._task_object, env._task_row = None, (source[0], row)
+                        ahead.append(index)
+                        slots.append(row - source[1])
+                        loaded[index] = None
+                        continue
+                    if not env.kept_count():
+                        dry.append(index)
+                        continue
+                rest.append(index)
+            if dry:
+                self._draw_ahead(dry)
+                for index in dry:
+                    env = envs[index]
+                    batch, row = env._advance_task()  # type: ignore[misc]
+                    ahead.append(index)
+                    slots.append(row - sources[index][1])  # type: ignore[index]
+                    loaded[index] = None
+            others: list[tuple[int, KrazyTask]] = []  # fixed tasks, and tasks the sub-env drew itself
+            for index in rest:
+                env = envs[index]
+                if env._advance_task() is None:
+                    self._fixed_loaded[index] = True
+                    if env._fixed_task is not loaded[index]:
+                        others.append((index, env._fixed_task))
+                        loaded[index] = env._fixed_task
+                    continue
+                loaded[index] = None
+                others.append((index, env._task))
+            if ahead:
+                targets, where = np.array(ahead), (np.array(ahead), np.array(slots))
+                for name, array in self._ahead.items():
+                    self._slot_arrays[name][targets] = array[where]
+            if others:
+                targets = np.array([index for index, _ in others])
+                layouts = compile_task_list([task for _, task in others])
+                for name, array in self._slot_arrays.items():
+                    array[targets] = getattr(layouts, name)
         self._board[indices] = self._init_board[indices]
         self._codes[indices] = self._init_codes[indices]
         self._state[:, indices] = self._initial[:, indices]
@@ -241,8 +320,7 @@ class KrazyWorldVecEnv(TaskVecEnv):
         result = step_many(
             self._board,
             self._partner,
-            self._landing,
-            self._entered,
+            self._offsets,
             self._pos,
             self._has_key,
             self._energy,
@@ -252,7 +330,7 @@ class KrazyWorldVecEnv(TaskVecEnv):
         )
         consumed = result.consumed
         cells = self._codes.shape[1]
-        self._codes.reshape(-1)[consumed * cells + self._pos.take(consumed)] = self._normal_code.take(consumed)
+        self._codes.reshape(-1)[consumed * cells + self._pos.take(consumed)] = self._palette[consumed, Tile.NORMAL]
         self._visited |= result.visited
         self._goals += result.reward.astype(np.int64)
         self._died = result.died
@@ -307,34 +385,90 @@ class KrazyWorldVecEnv(TaskVecEnv):
 
 
 class KrazyMazeVecEnv(TaskVecEnv):
-    """Batched :class:`~krazy_gym.KrazyMazeEnv`."""
+    """Batched :class:`~krazy_gym.KrazyMazeEnv`; new mazes are drawn ahead as in :class:`KrazyWorldVecEnv`."""
 
     envs: list[KrazyMazeEnv]  # type: ignore[assignment]
+    #: Mazes each sub-env keeps drawn ahead after a refill.
+    refill = 16
 
     def __init__(self, envs: Sequence[KrazyMazeEnv], seed: int | None = None, step_info: bool = False) -> None:
         super().__init__(envs, seed=seed, step_info=step_info)
         first = self.envs[0]
+        if any(env.size != first.size or env.dynamics != first.dynamics for env in self.envs):
+            raise ValueError("all sub-envs of a KrazyMazeVecEnv must share one configuration")
         self.size = first.size
         self.wall_penalty = first.wall_penalty
         n, cells = self.num_envs, first.size * first.size
-        self._tasks: list[Any] = [None] * n
+        self._loaded: list[MazeTask | None] = [None] * n
         self._walls = np.ones((n, cells), dtype=bool)
         self._offsets = np.zeros((n, 4), dtype=np.int64)
         self._goal = np.zeros(n, dtype=np.int64)
         self._start = np.zeros(n, dtype=np.int64)
         self._pos = np.zeros(n, dtype=np.int64)
         self._window = first.window
+        self._slot_arrays = {"walls": self._walls, "offsets": self._offsets, "goals": self._goal, "starts": self._start}
+        self._ahead = {
+            name: np.zeros((n, self.refill, *array.shape[1:]), dtype=array.dtype)
+            for name, array in self._slot_arrays.items()
+        }
+        self._ahead_source: list[tuple[MazeBatch, int] | None] = [None] * n
+
+    def _compiled(self, batch: MazeBatch) -> dict[str, np.ndarray]:
+        moves = batch.moves
+        return {
+            "walls": batch.walls.reshape(len(batch), -1),
+            "offsets": moves[:, :, 0] * self.size + moves[:, :, 1],
+            "goals": batch.goals,
+            "starts": batch.starts,
+        }
+
+    def _draw_ahead(self, indices: list[int]) -> None:
+        envs = [self.envs[index] for index in indices]
+        refill, size = self.refill, self.size
+        permute = envs[0].dynamics == "permute"
+        if size <= MAX_BIT_SIZE:
+            rows = np.concatenate([env.np_random.random((refill, maze_uniforms(size))) for env in envs])
+            batch = generate_mazes(size, rows, permute)
+        else:
+            parts = [draw_mazes(size, env.np_random, refill, permute) for env in envs]
+            fields = ("walls", "starts", "goals", "moves")
+            batch = MazeBatch(*(np.concatenate([getattr(part, name) for part in parts]) for name in fields))
+        targets = np.array(indices)
+        for name, values in self._compiled(batch).items():
+            self._ahead[name][targets] = values.reshape(len(envs), refill, *values.shape[1:])
+        for position, (index, env) in enumerate(zip(indices, envs, strict=True)):
+            env.keep(batch, position * refill, (position + 1) * refill)
+            self._ahead_source[index] = (batch, position * refill)
 
     def _load(self, indices: np.ndarray) -> None:
-        for index in indices.tolist():
-            task = self.envs[index].next_task()
-            if task is self._tasks[index]:
+        envs = self.envs
+        todo = indices.tolist()
+        dry = [index for index in todo if envs[index]._fixed_task is None and not envs[index].kept_count()]
+        if dry:
+            self._draw_ahead(dry)
+        ahead: list[int] = []
+        slots: list[int] = []
+        for index in todo:
+            env = envs[index]
+            row = env._advance_task()
+            source = self._ahead_source[index]
+            if row is not None and source is not None and source[0] is row[0]:
+                ahead.append(index)
+                slots.append(row[1] - source[1])
+                self._loaded[index] = None
                 continue
-            self._tasks[index] = task
+            task = env._task  # a fixed task, or one the sub-env drew itself
+            if task is self._loaded[index]:
+                continue
+            self._loaded[index] = task
             self._walls[index] = task.walls.reshape(-1)
             self._offsets[index] = [dr * self.size + dc for dr, dc in task.moves]
             self._goal[index] = task.goal[0] * self.size + task.goal[1]
             self._start[index] = task.start[0] * self.size + task.start[1]
+        if ahead:
+            targets, where = np.array(ahead), (np.array(ahead), np.array(slots))
+            for name, array in self._ahead.items():
+                self._slot_arrays[name][targets] = array[where]
         self._pos[indices] = self._start[indices]
 
     def _advance(self, actions: np.ndarray, infos: list[dict[str, Any]] | None) -> tuple[np.ndarray, np.ndarray]:
