@@ -1,23 +1,32 @@
-"""sb3-contrib's LSTM policies with a fast path for training sequences.
+"""sb3-contrib's LSTM policies with fast paths for training and for collection.
 
-sb3-contrib's ``RecurrentActorCriticPolicy._process_sequence`` steps the LSTM one time step at a time in
-Python whenever any sequence of a minibatch starts an episode, which is nearly always. The rollout buffer
-cuts its sequences at episode starts, so a training sequence starts an episode at most at its first step:
-zeroing the initial state of the sequences that start one and running the whole minibatch through the LSTM
-in one call computes the same function, many times faster. Sequences with an episode start further in
-keep the per-step loop.
+- **One-call LSTM over padded sequences** (``process_sequence``, used wherever sb3-contrib's code calls
+  ``_process_sequence``): the rollout buffer cuts its sequences at episode starts, so a training sequence
+  starts an episode at most at its first step; zeroing the initial state of the sequences that start one and
+  running the whole minibatch through the LSTM in one call computes the same function as sb3-contrib's
+  per-step loop, many times faster. Sequences with an episode start further in keep the loop.
+- **Padding-free training pass** (:meth:`FastRecurrentPolicyMixin.evaluate_actions_packed`, fed by
+  :class:`~sb3_meta.rl2.buffers.PackedRecurrentRolloutBuffer`): features, heads and loss on the real steps
+  only; the LSTM runs over the sequences sorted by length, in time segments on the sequences still alive.
+- **Fused collection step** (:meth:`FastRecurrentPolicyMixin.collect_step`): one LSTM update per env step,
+  the heads, and sampling with the same random draws as SB3's distribution objects, without building them.
 """
 
 from __future__ import annotations
 
-from typing import cast
+import math
+from typing import Any, cast
 
 import torch as th
 from sb3_contrib.common.recurrent.policies import (
     RecurrentActorCriticPolicy,
     RecurrentMultiInputActorCriticPolicy,
 )
+from sb3_contrib.common.recurrent.type_aliases import RNNStates
+from stable_baselines3.common.distributions import CategoricalDistribution, DiagGaussianDistribution
 from torch import nn
+
+from sb3_meta.rl2.buffers import SequenceLayout
 
 
 def process_sequence(
@@ -46,14 +55,129 @@ def process_sequence(
     return th.flatten(lstm_output.transpose(0, 1), start_dim=0, end_dim=1), final_states
 
 
-class MlpLstmPolicy(RecurrentActorCriticPolicy):
-    """sb3-contrib's ``MlpLstmPolicy`` (same parameters, same outputs) with the one-call LSTM fast path."""
+def lstm_over_layout(
+    features: th.Tensor, lstm_states: tuple[th.Tensor, th.Tensor], layout: SequenceLayout, lstm: nn.LSTM
+) -> th.Tensor:
+    """LSTM outputs of the real steps of a minibatch, in its row order, without running the padding.
+
+    :param features: ``[n_rows, features_dim]``, the minibatch's rows
+    :param lstm_states: initial states of the sorted sequences, ``[n_layers, n_seq, hidden]`` each
+    :param layout: where the rows go (see :class:`~sb3_meta.rl2.buffers.SequenceLayout`)
+    :param lstm: the LSTM module
+    :return: ``[n_rows, hidden]``
+    """
+    padded = th.cat((features, features.new_zeros(1, features.shape[1])))[layout.pad_index]
+    padded = padded.view(-1, layout.n_seq, features.shape[1])
+    hidden, cell = lstm_states
+    outputs = []
+    for t0, t1, alive in layout.segments:
+        output, (hidden, cell) = lstm(padded[t0:t1, :alive], (hidden[:, :alive], cell[:, :alive]))
+        outputs.append(output.reshape(-1, output.shape[-1]))
+    return th.cat(outputs)[layout.out_index]
+
+
+_HALF_LOG_2PI = math.log(math.sqrt(2 * math.pi))
+
+
+class FastRecurrentPolicyMixin:
+    """The padding-free training pass and the fused collection step, for sb3-contrib's LSTM policies."""
+
+    def evaluate_actions_packed(
+        self, obs: Any, actions: th.Tensor, lstm_states: RNNStates, layout: SequenceLayout
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+        """``evaluate_actions`` on the real steps of a packed minibatch (one row per step, no padding).
+
+        :return: values ``[n_rows, 1]``, log-probabilities and entropies ``[n_rows]``
+        """
+        policy = cast(RecurrentActorCriticPolicy, self)
+        pi_features, vf_features = self._features(obs)
+        states_pi, states_vf = cast(tuple[th.Tensor, th.Tensor], lstm_states.pi), lstm_states.vf
+        latent_pi = lstm_over_layout(pi_features, states_pi, layout, policy.lstm_actor)
+        if policy.lstm_critic is not None:
+            latent_vf = lstm_over_layout(
+                vf_features, cast(tuple[th.Tensor, th.Tensor], states_vf), layout, policy.lstm_critic
+            )
+        elif policy.shared_lstm:
+            latent_vf = latent_pi.detach()
+        else:
+            assert policy.critic is not None
+            latent_vf = policy.critic(vf_features)
+        distribution = policy._get_action_dist_from_latent(policy.mlp_extractor.forward_actor(latent_pi))
+        values = policy.value_net(policy.mlp_extractor.forward_critic(latent_vf))
+        return values, distribution.log_prob(actions), distribution.entropy()
+
+    def _features(self, obs: Any) -> tuple[th.Tensor, th.Tensor]:
+        features = cast(RecurrentActorCriticPolicy, self).extract_features(obs)
+        return features if isinstance(features, tuple) else (features, features)
+
+    def supports_packed_training(self) -> bool:
+        """Whether :meth:`evaluate_actions_packed` computes what ``evaluate_actions`` does: true unless a
+        subclass changed ``_process_sequence`` (which the packed pass does not call)."""
+        return getattr(type(self), "_process_sequence", None) is process_sequence
+
+    def supports_fused_collection(self) -> bool:
+        """Whether :meth:`collect_step` applies: ``_process_sequence`` unchanged, categorical or
+        diagonal-Gaussian actions (no gSDE, no squashing) and a plain unidirectional LSTM."""
+        policy = cast(RecurrentActorCriticPolicy, self)
+        plain = not policy.lstm_actor.bidirectional and not policy.lstm_actor.batch_first
+        distribution = isinstance(policy.action_dist, CategoricalDistribution) or (
+            isinstance(policy.action_dist, DiagGaussianDistribution) and not policy.squash_output
+        )
+        return self.supports_packed_training() and plain and distribution
+
+    @th.no_grad()
+    def collect_step(
+        self, obs: Any, lstm_states: RNNStates, episode_starts: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor, RNNStates]:
+        """``forward(obs, lstm_states, episode_starts)`` (sampled actions) for one env step, fused.
+
+        One LSTM update per LSTM, the heads, and the sampling done as SB3's distribution objects do it (the
+        same random draws: ``torch.multinomial`` on the softmax of the normalised logits, or mean + std ·
+        standard normal), without building those objects. Only for :meth:`supports_fused_collection`.
+
+        :return: actions (as ``forward`` shapes them), values ``[n_envs, 1]``, log-probabilities ``[n_envs]``
+            and the new states
+        """
+        policy = cast(RecurrentActorCriticPolicy, self)
+        pi_features, vf_features = self._features(obs)
+        keep = (1.0 - episode_starts).view(1, -1, 1)
+        states_pi = (keep * lstm_states.pi[0], keep * lstm_states.pi[1])
+        latent_pi, states_pi = policy.lstm_actor(pi_features.unsqueeze(0), states_pi)
+        latent_pi = latent_pi[0]
+        if policy.lstm_critic is not None:
+            states_vf = (keep * lstm_states.vf[0], keep * lstm_states.vf[1])
+            latent_vf, states_vf = policy.lstm_critic(vf_features.unsqueeze(0), states_vf)
+            latent_vf = latent_vf[0]
+        elif policy.shared_lstm:
+            latent_vf = latent_pi
+        else:
+            assert policy.critic is not None
+            latent_vf, states_vf = policy.critic(vf_features), states_pi
+        if policy.shared_lstm:
+            states_vf = states_pi
+        values = policy.value_net(policy.mlp_extractor.value_net(latent_vf))
+        head = policy.action_net(policy.mlp_extractor.policy_net(latent_pi))
+        if isinstance(policy.action_dist, CategoricalDistribution):
+            logits = head - head.logsumexp(dim=-1, keepdim=True)
+            actions = th.multinomial(th.softmax(logits, dim=-1), 1, True)
+            log_prob = logits.gather(-1, actions).squeeze(-1)
+            actions = actions.squeeze(-1)
+        else:
+            std = th.ones_like(head) * policy.log_std.exp()
+            actions = head + th.empty_like(head).normal_() * std
+            log_prob = (-((actions - head) ** 2) / (2 * std**2) - std.log() - _HALF_LOG_2PI).sum(dim=1)
+        actions = actions.reshape((-1, *policy.action_space.shape))  # type: ignore[misc]
+        return actions, values, log_prob, RNNStates(states_pi, states_vf)
+
+
+class MlpLstmPolicy(FastRecurrentPolicyMixin, RecurrentActorCriticPolicy):
+    """sb3-contrib's ``MlpLstmPolicy`` (same parameters, same outputs) with the fast paths."""
 
     _process_sequence = staticmethod(process_sequence)  # type: ignore[assignment]
 
 
-class MultiInputLstmPolicy(RecurrentMultiInputActorCriticPolicy):
-    """sb3-contrib's ``MultiInputLstmPolicy`` (dict observations) with the one-call LSTM fast path."""
+class MultiInputLstmPolicy(FastRecurrentPolicyMixin, RecurrentMultiInputActorCriticPolicy):
+    """sb3-contrib's ``MultiInputLstmPolicy`` (dict observations) with the fast paths."""
 
     _process_sequence = staticmethod(process_sequence)  # type: ignore[assignment]
 

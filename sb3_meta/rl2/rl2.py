@@ -13,13 +13,16 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from sb3_contrib import RecurrentPPO
+from sb3_contrib.common.recurrent.buffers import RecurrentDictRolloutBuffer, RecurrentRolloutBuffer
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy, RecurrentMultiInputActorCriticPolicy
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback, ConvertCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import explained_variance, obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 
 from sb3_meta.common.evaluation import MetaEvalReport
@@ -30,8 +33,9 @@ from sb3_meta.common.wrappers import (
     without_reward_mask,
 )
 from sb3_meta.common.wrappers.trial import check_episodes_per_trial
+from sb3_meta.rl2.buffers import PackedRecurrentRolloutBuffer
 from sb3_meta.rl2.evaluation import MetaEvalCallback, draw_held_out_tasks, run_trials, trial_report
-from sb3_meta.rl2.policies import CnnLstmPolicy, MlpLstmPolicy, MultiInputLstmPolicy
+from sb3_meta.rl2.policies import CnnLstmPolicy, FastRecurrentPolicyMixin, MlpLstmPolicy, MultiInputLstmPolicy
 
 SelfRL2 = TypeVar("SelfRL2", bound="RL2")
 EnvSpec = str | Callable[[], gym.Env]
@@ -255,6 +259,179 @@ class RL2(RecurrentPPO):
             self._check_trial_env(self.env)
             self.env = self._with_reward_mask(self.env)
         super()._setup_model()
+        buffer = self.rollout_buffer
+        if self._packed_training() and type(buffer) is RecurrentRolloutBuffer:
+            self.rollout_buffer = PackedRecurrentRolloutBuffer(
+                self.n_steps,
+                self.observation_space,
+                self.action_space,
+                buffer.hidden_state_shape,
+                self.device,
+                gamma=self.gamma,
+                gae_lambda=self.gae_lambda,
+                n_envs=self.n_envs,
+            )
+
+    #: False turns both fast paths off (sb3-contrib's collection and training; the benchmark's "old" path)
+    _fast_paths: ClassVar[bool] = True
+
+    def _packed_training(self) -> bool:
+        policy = self.policy
+        return (
+            self._fast_paths
+            and isinstance(policy, FastRecurrentPolicyMixin)
+            and policy.supports_packed_training()
+            and not isinstance(self.observation_space, spaces.Dict)
+        )
+
+    def collect_rollouts(
+        self, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int
+    ) -> bool:
+        """sb3-contrib's ``collect_rollouts``, with the policy's fused step where it applies.
+
+        Same buffer contents, same random draws (tested): one LSTM update, the heads and the sampling per env
+        step, no SB3 distribution objects, no copies of the LSTM states.
+        """
+        policy = self.policy
+        if not (
+            self._fast_paths
+            and isinstance(policy, FastRecurrentPolicyMixin)
+            and policy.supports_fused_collection()
+            and not self.use_sde
+        ):
+            return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
+        assert isinstance(rollout_buffer, RecurrentRolloutBuffer | RecurrentDictRolloutBuffer)
+        assert self._last_obs is not None and self._last_lstm_states is not None
+        policy.set_training_mode(False)
+        n_steps = 0
+        rollout_buffer.reset()
+        callback.on_rollout_start()
+        lstm_states = self._last_lstm_states
+        box = isinstance(self.action_space, spaces.Box)
+        discrete = isinstance(self.action_space, spaces.Discrete)
+        while n_steps < n_rollout_steps:
+            obs_tensor = obs_as_tensor(self._last_obs, self.device)
+            episode_starts = th.as_tensor(self._last_episode_starts, dtype=th.float32, device=self.device)
+            actions, values, log_probs, lstm_states = policy.collect_step(obs_tensor, lstm_states, episode_starts)
+            actions = actions.cpu().numpy()
+            clipped_actions = actions
+            if box:
+                clipped_actions = np.clip(actions, self.action_space.low, self.action_space.high)
+            new_obs, rewards, dones, infos = env.step(clipped_actions)
+            self.num_timesteps += env.num_envs
+            callback.update_locals(locals())
+            if not callback.on_step():
+                return False
+            self._update_info_buffer(infos, dones)
+            n_steps += 1
+            if discrete:
+                actions = actions.reshape(-1, 1)
+            for idx in np.flatnonzero(dones):
+                # Bootstrap a time-limit truncation with the value function (never a trial end, see TrialWrapper)
+                if infos[idx].get("terminal_observation") is not None and infos[idx].get("TimeLimit.truncated"):
+                    terminal_obs = policy.obs_to_tensor(infos[idx]["terminal_observation"])[0]
+                    with th.no_grad():
+                        terminal_state = (
+                            lstm_states.vf[0][:, idx : idx + 1, :].contiguous(),
+                            lstm_states.vf[1][:, idx : idx + 1, :].contiguous(),
+                        )
+                        no_start = th.tensor([False], dtype=th.float32, device=self.device)
+                        terminal_value = policy.predict_values(terminal_obs, terminal_state, no_start)[0]
+                    rewards[idx] += self.gamma * terminal_value
+            rollout_buffer.add(
+                self._last_obs,
+                actions,
+                rewards,
+                self._last_episode_starts,
+                values,
+                log_probs,
+                lstm_states=self._last_lstm_states,
+            )
+            self._last_obs = new_obs
+            self._last_episode_starts = dones
+            self._last_lstm_states = lstm_states
+        with th.no_grad():
+            episode_starts = th.as_tensor(dones, dtype=th.float32, device=self.device)
+            values = policy.predict_values(obs_as_tensor(new_obs, self.device), lstm_states.vf, episode_starts)
+        rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)
+        callback.on_rollout_end()
+        return True
+
+    def train(self) -> None:
+        """sb3-contrib's PPO update; with the packed buffer, on the real steps only (same losses, tested)."""
+        buffer = self.rollout_buffer
+        if not isinstance(buffer, PackedRecurrentRolloutBuffer) or not self._packed_training():
+            super().train()
+            return
+        policy = cast(FastRecurrentPolicyMixin, self.policy)
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
+        clip_range_vf = None
+        if self.clip_range_vf is not None:
+            clip_range_vf = self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
+        entropy_losses, pg_losses, value_losses, clip_fractions = [], [], [], []
+        approx_kl_divs: list[float] = []
+        continue_training = True
+        for epoch in range(self.n_epochs):
+            approx_kl_divs = []
+            for data in buffer.get(self.batch_size):
+                actions = data.actions
+                if isinstance(self.action_space, spaces.Discrete):
+                    actions = actions.long().flatten()
+                values, log_prob, entropy = policy.evaluate_actions_packed(
+                    data.observations, actions, data.lstm_states, data.layout
+                )
+                values = values.flatten()
+                advantages = data.advantages
+                if self.normalize_advantage:
+                    advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+                ratio = th.exp(log_prob - data.old_log_prob)
+                policy_loss_1 = advantages * ratio
+                policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
+                policy_loss = -th.mean(th.min(policy_loss_1, policy_loss_2))
+                pg_losses.append(policy_loss.item())
+                clip_fractions.append(th.mean((th.abs(ratio - 1) > clip_range).float()).item())
+                if clip_range_vf is None:
+                    values_pred = values
+                else:
+                    values_pred = data.old_values + th.clamp(values - data.old_values, -clip_range_vf, clip_range_vf)
+                value_loss = th.mean((data.returns - values_pred) ** 2)
+                value_losses.append(value_loss.item())
+                entropy_loss = -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
+                entropy_losses.append(entropy_loss.item())
+                loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
+                with th.no_grad():
+                    log_ratio = log_prob - data.old_log_prob
+                    approx_kl_div = th.mean((th.exp(log_ratio) - 1) - log_ratio).cpu().numpy()
+                    approx_kl_divs.append(float(approx_kl_div))
+                if self.target_kl is not None and approx_kl_div > 1.5 * self.target_kl:
+                    continue_training = False
+                    if self.verbose >= 1:
+                        print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div:.2f}")
+                    break
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
+            self._n_updates += 1
+            if not continue_training:
+                break
+        self.logger.record("train/entropy_loss", np.mean(entropy_losses))
+        self.logger.record("train/policy_gradient_loss", np.mean(pg_losses))
+        self.logger.record("train/value_loss", np.mean(value_losses))
+        self.logger.record("train/approx_kl", np.mean(approx_kl_divs))
+        self.logger.record("train/clip_fraction", np.mean(clip_fractions))
+        self.logger.record("train/loss", loss.item())
+        self.logger.record(
+            "train/explained_variance", explained_variance(buffer.values.flatten(), buffer.returns.flatten())
+        )
+        if hasattr(self.policy, "log_std"):
+            self.logger.record("train/std", th.exp(self.policy.log_std).mean().item())
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/clip_range", clip_range)
+        if clip_range_vf is not None:
+            self.logger.record("train/clip_range_vf", clip_range_vf)
 
     def set_env(self, env: EnvArg, force_reset: bool = True) -> None:
         if _is_env_factory(env):

@@ -23,7 +23,7 @@ from sb3_meta.rl2.evaluation import draw_held_out_tasks
 TINY = dict(lstm_hidden_size=8, net_arch=[8])
 
 
-def collect_one_rollout(model: RL2) -> None:
+def collect_one_rollout(model: RecurrentPPO) -> None:
     """Fill model.rollout_buffer once, without training."""
     _, callback = model._setup_learn(model.n_steps * model.n_envs, None)
     assert model.env is not None
@@ -115,8 +115,7 @@ def test_erl2_masks_explore_rewards_for_the_gradient(explore_episodes: int) -> N
         np.testing.assert_array_equal(model.rollout_buffer.observations[1:, env, -2], rewards[:-1])
     assert [info["r"] for info in model.ep_info_buffer] == [pytest.approx(rewards.sum())] * 2
     sample = next(model.rollout_buffer.get(batch_size=None))
-    # What the learner's minibatches carry (padded sequences: the mask drops the padding).
-    used = sample.advantages[sample.mask > 0].numpy()
+    used = sample.advantages.numpy()  # what the learner's minibatches carry (real steps only)
     np.testing.assert_allclose(np.sort(used), np.sort(np.tile(expected, 2)), rtol=1e-6)
 
 
@@ -148,9 +147,9 @@ def test_fast_lstm_path_equals_the_per_step_loop() -> None:
     stock = RecurrentPPO("MlpLstmPolicy", venv, **kwargs)
     fast = RL2("MlpLstmPolicy", venv, episodes_per_trial=3, explore_episodes=1, **kwargs)
     fast.policy.load_state_dict(stock.policy.state_dict())
-    collect_one_rollout(fast)
+    collect_one_rollout(stock)  # sb3-contrib's buffer: padded minibatches
     n_batches = 0
-    for batch in fast.rollout_buffer.get(batch_size=64):
+    for batch in stock.rollout_buffer.get(batch_size=64):
         starts = batch.episode_starts.reshape(len(batch.lstm_states.pi[0][0]), -1)
         assert starts[:, 0].any() and not starts[:, 1:].any(), "buffer sequences start episodes at their first step"
         outputs = []
