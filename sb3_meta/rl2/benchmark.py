@@ -1,10 +1,18 @@
-"""Training speed of RL2 against stock sb3-contrib RecurrentPPO, same hyperparameters, same TrialWrapper env.
+"""Training speed of RL2 against its old code path and stock sb3-contrib RecurrentPPO, same env, same settings.
 
-Run ``python -m sb3_meta.rl2.benchmark`` (``--help`` for the options). Both algorithms train on identical
-``DummyVecEnv`` s of ``Monitor(TrialWrapper(gym.make(env_id)))``, built afresh per run with the same seed;
-each run times a whole ``learn()`` (rollouts and updates) and reports env steps per second. Runs alternate
-between the two algorithms, ``--repeats`` times, and the medians are compared, in one process, so that the
-ratio holds on a machine whose load changes.
+Run ``python -m sb3_meta.rl2.benchmark`` (``--help`` for the options). Three learners train on identical trial
+envs, built afresh per run with the same seed:
+
+- ``RecurrentPPO``: stock sb3-contrib, its own policy (per-step LSTM loop in training);
+- ``RL2 (old path)``: RL2 with its fast paths off, i.e. the code before the padding-free pass and the fused
+  collection step (one-call LSTM over sb3-contrib's padded minibatches, sb3-contrib's collection);
+- ``RL2``: RL2 as it is (packed minibatches, fused collection).
+
+Each run times a whole ``learn()`` (rollouts and updates, no evaluation) and reports env steps per CPU-second
+of the process (``time.process_time``: on a loaded machine it counts the time this process ran, not the time
+it waited) and per wall-clock second. Runs alternate between the learners, ``--repeats`` times, and the medians
+are compared, in one process. ``--config experiment`` is the paper experiment's RL² configuration
+(:mod:`sb3_meta.experiments.budgets`, 32 envs x 256 steps, batch 2,048, LSTM 64, 2 epochs) on KrazyWorld-v0.
 """
 
 from __future__ import annotations
@@ -13,7 +21,7 @@ import argparse
 import statistics
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import torch as th
@@ -21,20 +29,61 @@ from sb3_contrib import RecurrentPPO
 from stable_baselines3.common.env_util import make_vec_env
 
 import krazy_gym  # noqa: F401  (registers the Krazy World ids)
-from sb3_meta.common.wrappers import TrialWrapper
+from sb3_meta.common.wrappers import TrialWrapper, make_trial_vec_env
 from sb3_meta.rl2.rl2 import RL2
 
+LEARNERS = ("RecurrentPPO", "RL2 (old path)", "RL2")
 
-def _trial_vec_env(env_id: str, n_envs: int, episodes_per_trial: int, seed: int) -> Any:
+#: the paper experiment's RL² settings (as in sb3_meta.experiments.budgets at the time of writing)
+EXPERIMENT: dict[str, Any] = dict(
+    n_envs=32,
+    n_steps=256,
+    batch_size=2048,
+    n_epochs=2,
+    learning_rate=1e-3,
+    gamma=0.99,
+    gae_lambda=0.997,
+    ent_coef=1e-3,
+    max_grad_norm=1.0,
+    lstm_hidden_size=64,
+    critic="none",
+    timesteps=3 * 32 * 256,
+    vec_env="batched",
+)
+#: RecurrentPPO's own defaults, 8 envs of 5-episode trials (the first benchmark's setting)
+STOCK: dict[str, Any] = dict(
+    n_envs=8, n_steps=128, batch_size=128, n_epochs=10, lstm_hidden_size=256, critic="own", timesteps=2048
+)
+CRITICS: dict[str, dict[str, bool]] = {
+    "own": dict(enable_critic_lstm=True),
+    "shared": dict(shared_lstm=True, enable_critic_lstm=False),
+    "none": dict(enable_critic_lstm=False),
+}
+
+
+class _OldPathRL2(RL2):
+    """RL2 with its padding-free pass and fused collection off: the code path before them."""
+
+    _fast_paths: ClassVar[bool] = False
+
+
+def _trial_vec_env(env_id: str, n_envs: int, episodes_per_trial: int, seed: int, vec_env: str) -> Any:
+    if vec_env == "batched":  # what RL2 builds from an id: krazy_gym's batched env under a VecTrialWrapper
+        return make_trial_vec_env(env_id, n_envs, episodes_per_trial, seed=seed)
     return make_vec_env(lambda: TrialWrapper(gym.make(env_id), episodes_per_trial), n_envs=n_envs, seed=seed)
 
 
-def time_learn(algorithm: str, env_id: str, timesteps: int, episodes_per_trial: int, seed: int, **hyper: Any) -> float:
-    """Env steps per second of one ``learn(timesteps)`` of ``"RL2"`` or ``"RecurrentPPO"`` from scratch."""
-    venv = _trial_vec_env(env_id, hyper.pop("n_envs"), episodes_per_trial, seed)
-    if algorithm == "RL2":
+def time_learn(
+    learner: str, env_id: str, timesteps: int, episodes_per_trial: int, seed: int, vec_env: str, **hyper: Any
+) -> tuple[float, float]:
+    """Env steps per CPU-second and per wall-clock second of one ``learn(timesteps)`` of ``learner``."""
+    venv = _trial_vec_env(env_id, hyper.pop("n_envs"), episodes_per_trial, seed, vec_env)
+    if learner == "RecurrentPPO":
+        model: RecurrentPPO = RecurrentPPO("MlpLstmPolicy", venv, seed=seed, **hyper)
+    else:
+        cls = RL2 if learner == "RL2" else _OldPathRL2
         explore = min(3, episodes_per_trial - 1)
-        model: RecurrentPPO = RL2(
+        model = cls(
             "MlpLstmPolicy",
             venv,
             episodes_per_trial=episodes_per_trial,
@@ -43,11 +92,9 @@ def time_learn(algorithm: str, env_id: str, timesteps: int, episodes_per_trial: 
             seed=seed,
             **hyper,
         )
-    else:
-        model = RecurrentPPO("MlpLstmPolicy", venv, seed=seed, **hyper)
-    start = time.perf_counter()
+    cpu, wall = time.process_time(), time.perf_counter()
     model.learn(timesteps)
-    return model.num_timesteps / (time.perf_counter() - start)
+    return model.num_timesteps / (time.process_time() - cpu), model.num_timesteps / (time.perf_counter() - wall)
 
 
 def run_benchmark(
@@ -60,77 +107,108 @@ def run_benchmark(
     batch_size: int = 128,
     n_epochs: int = 10,
     lstm_hidden_size: int = 256,
+    critic: str = "own",
+    learners: Sequence[str] = LEARNERS,
+    vec_env: str = "dummy",
     threads: int | None = 1,
     seed: int = 0,
     verbose: bool = True,
+    **extra: Any,
 ) -> dict[str, Any]:
-    """Alternate timed runs of RecurrentPPO and RL2; return their steps/s per run, medians and the ratio.
+    """Alternate timed runs of ``learners``; return their rates per run, the medians and the ratios to RL2.
 
-    The defaults are RecurrentPPO's own hyperparameters (``n_steps=128``, ``batch_size=128``, ``n_epochs=10``,
-    LSTM of 256 units) and 8 envs of 5-episode trials. ``threads`` sets torch's intra-op threads for both, for
-    the rest of the process (``None`` leaves them; raising the count again in one process breaks batched
-    ``torch.linalg.solve`` with torch 2.13, so it is not restored).
+    ``critic`` is ``"own"`` (a critic LSTM), ``"shared"`` (the critic reads the actor's LSTM) or ``"none"``
+    (a linear critic); ``extra`` goes to all constructors (``learning_rate``, ``gae_lambda``, ...). ``threads``
+    sets torch's intra-op threads for the rest of the process (``None`` leaves them; raising the count again in
+    one process breaks batched ``torch.linalg.solve`` with torch 2.13, so it is not restored).
     """
     if threads is not None:
         th.set_num_threads(threads)
+    if critic not in CRITICS:
+        raise ValueError(f"critic must be one of {sorted(CRITICS)}, got {critic!r}")
+    if not learners or any(name not in LEARNERS for name in learners):
+        raise ValueError(f"learners must be among {LEARNERS}, got {learners!r}")
     hyper = dict(
         n_envs=n_envs,
         n_steps=n_steps,
         batch_size=batch_size,
         n_epochs=n_epochs,
-        policy_kwargs=dict(lstm_hidden_size=lstm_hidden_size),
+        policy_kwargs=dict(lstm_hidden_size=lstm_hidden_size, **CRITICS[critic]),
+        **extra,
     )
-    rates: dict[str, list[float]] = {"RecurrentPPO": [], "RL2": []}
+    cpu_rates: dict[str, list[float]] = {name: [] for name in learners}
+    wall_rates: dict[str, list[float]] = {name: [] for name in learners}
     for repeat in range(repeats):
-        order = ("RecurrentPPO", "RL2") if repeat % 2 == 0 else ("RL2", "RecurrentPPO")
-        for algorithm in order:
-            rate = time_learn(algorithm, env_id, timesteps, episodes_per_trial, seed, **dict(hyper))
-            rates[algorithm].append(rate)
+        order = list(learners) if repeat % 2 == 0 else list(reversed(learners))
+        for learner in order:
+            cpu, wall = time_learn(learner, env_id, timesteps, episodes_per_trial, seed, vec_env, **dict(hyper))
+            cpu_rates[learner].append(cpu)
+            wall_rates[learner].append(wall)
             if verbose:
-                print(f"run {repeat + 1}/{repeats}  {algorithm:<12}  {rate:9.1f} env steps/s", flush=True)
-    medians = {name: statistics.median(values) for name, values in rates.items()}
-    result = {
+                print(
+                    f"run {repeat + 1}/{repeats}  {learner:<15} {cpu:9.0f} env steps/CPU-s {wall:9.0f} env steps/s",
+                    flush=True,
+                )
+    medians = {name: statistics.median(values) for name, values in cpu_rates.items()}
+    result: dict[str, Any] = {
         "env_id": env_id,
-        "rates": rates,
+        "rates": cpu_rates,
+        "wall_rates": wall_rates,
         "medians": medians,
-        "speedup": medians["RL2"] / medians["RecurrentPPO"],
+        "wall_medians": {name: statistics.median(values) for name, values in wall_rates.items()},
         "hyperparameters": {**hyper, "episodes_per_trial": episodes_per_trial, "timesteps": timesteps},
     }
+    if "RL2" in medians:
+        result["speedup"] = {name: medians["RL2"] / rate for name, rate in medians.items() if name != "RL2"}
+        result["minutes_per_25M"] = 25e6 / medians["RL2"] / 60
     if verbose:
-        setup = f"{n_envs} envs x {episodes_per_trial}-episode trials, {timesteps} steps per run, {repeats} runs"
-        print(f"\n{env_id}, {setup}")
-        print(f"median RecurrentPPO {medians['RecurrentPPO']:.1f} env steps/s")
-        print(f"median RL2          {medians['RL2']:.1f} env steps/s")
-        print(f"speedup (ratio of medians) {result['speedup']:.2f}x")
+        setup = f"{n_envs} envs x {n_steps} steps, batch {batch_size}, {n_epochs} epochs, LSTM {lstm_hidden_size}"
+        print(f"\n{env_id} ({vec_env} vec env), {setup}, critic {critic}; {timesteps} steps per run, {repeats} runs")
+        for name, rate in medians.items():
+            print(f"median {name:<15} {rate:9.0f} env steps/CPU-s")
+        for name, ratio in result.get("speedup", {}).items():
+            print(f"RL2 / {name}: {ratio:.2f}x (ratio of medians)")
+        if "minutes_per_25M" in result:
+            print(f"RL2: 25M env steps in {result['minutes_per_25M']:.1f} CPU-minutes")
     return result
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument(
+        "--config",
+        choices=("stock", "experiment"),
+        default="stock",
+        help="preset: RecurrentPPO's defaults (stock) or the paper experiment's RL² settings (experiment)",
+    )
     parser.add_argument("--env", default="KrazyWorld-v0", help="a task-distribution env id")
-    parser.add_argument("--timesteps", type=int, default=2048, help="env steps per timed learn()")
+    parser.add_argument("--timesteps", type=int, help="env steps per timed learn()")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--episodes-per-trial", type=int, default=5)
-    parser.add_argument("--n-envs", type=int, default=8)
-    parser.add_argument("--n-steps", type=int, default=128)
-    parser.add_argument("--batch-size", type=int, default=128)
-    parser.add_argument("--n-epochs", type=int, default=10)
-    parser.add_argument("--lstm-hidden-size", type=int, default=256)
+    parser.add_argument("--n-envs", type=int)
+    parser.add_argument("--n-steps", type=int)
+    parser.add_argument("--batch-size", type=int)
+    parser.add_argument("--n-epochs", type=int)
+    parser.add_argument("--lstm-hidden-size", type=int)
+    parser.add_argument("--critic", choices=sorted(CRITICS), help="critic: own LSTM, shared LSTM, or none")
+    parser.add_argument("--learners", nargs="+", choices=LEARNERS, default=list(LEARNERS))
+    parser.add_argument("--vec-env", choices=("dummy", "batched"), help="DummyVecEnv or krazy_gym's batched env")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    settings: dict[str, Any] = dict(EXPERIMENT if args.config == "experiment" else STOCK)
+    settings.setdefault("vec_env", "dummy")
+    for name in ("timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "lstm_hidden_size", "critic", "vec_env"):
+        if getattr(args, name) is not None:
+            settings[name] = getattr(args, name)
     return run_benchmark(
         env_id=args.env,
-        timesteps=args.timesteps,
         repeats=args.repeats,
         episodes_per_trial=args.episodes_per_trial,
-        n_envs=args.n_envs,
-        n_steps=args.n_steps,
-        batch_size=args.batch_size,
-        n_epochs=args.n_epochs,
-        lstm_hidden_size=args.lstm_hidden_size,
+        learners=args.learners,
         threads=args.threads or None,
         seed=args.seed,
+        **settings,
     )
 
 

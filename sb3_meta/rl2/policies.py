@@ -79,6 +79,24 @@ def lstm_over_layout(
 _HALF_LOG_2PI = math.log(math.sqrt(2 * math.pi))
 
 
+def lstm_step(
+    lstm: nn.LSTM, features: th.Tensor, states: tuple[th.Tensor, th.Tensor]
+) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
+    """One time step of ``lstm`` (unidirectional, no projection) on ``features [batch, input]``, with
+    ``torch.lstm_cell`` per layer: ``nn.LSTM`` on one step costs 1.6x more on CPU (its oneDNN kernel's set-up),
+    and rounds differently in the last bit of float32 (the outputs agree to ~3e-8)."""
+    hidden, cell = [], []
+    output = features
+    for layer in range(lstm.num_layers):
+        weights = [getattr(lstm, f"{name}_l{layer}") for name in ("weight_ih", "weight_hh")]
+        biases = [getattr(lstm, f"{name}_l{layer}") for name in ("bias_ih", "bias_hh")] if lstm.bias else [None, None]
+        h, c = th.lstm_cell(output, (states[0][layer], states[1][layer]), *weights, *biases)
+        hidden.append(h)
+        cell.append(c)
+        output = h
+    return output, (th.stack(hidden), th.stack(cell))
+
+
 class FastRecurrentPolicyMixin:
     """The padding-free training pass and the fused collection step, for sb3-contrib's LSTM policies."""
 
@@ -142,12 +160,10 @@ class FastRecurrentPolicyMixin:
         pi_features, vf_features = self._features(obs)
         keep = (1.0 - episode_starts).view(1, -1, 1)
         states_pi = (keep * lstm_states.pi[0], keep * lstm_states.pi[1])
-        latent_pi, states_pi = policy.lstm_actor(pi_features.unsqueeze(0), states_pi)
-        latent_pi = latent_pi[0]
+        latent_pi, states_pi = lstm_step(policy.lstm_actor, pi_features, states_pi)
         if policy.lstm_critic is not None:
             states_vf = (keep * lstm_states.vf[0], keep * lstm_states.vf[1])
-            latent_vf, states_vf = policy.lstm_critic(vf_features.unsqueeze(0), states_vf)
-            latent_vf = latent_vf[0]
+            latent_vf, states_vf = lstm_step(policy.lstm_critic, vf_features, states_vf)
         elif policy.shared_lstm:
             latent_vf = latent_pi
         else:

@@ -59,6 +59,15 @@ def _is_monitored(venv: VecEnv) -> bool:
         return False
 
 
+def with_critic_memory(policy_kwargs: dict[str, Any] | None) -> dict[str, Any]:
+    """``policy_kwargs`` with RL2's critic default: the critic reads the actor's LSTM (``shared_lstm=True``,
+    ``enable_critic_lstm=False``) unless ``policy_kwargs`` sets either of the two."""
+    kwargs = dict(policy_kwargs or {})
+    if "shared_lstm" not in kwargs and "enable_critic_lstm" not in kwargs:
+        kwargs.update(shared_lstm=True, enable_critic_lstm=False)
+    return kwargs
+
+
 class RL2(RecurrentPPO):
     """RL² (Duan et al., 2016), as studied by Stadie, Yang et al. (2018), "Some Considerations on Learning to
     Explore via Meta-Reinforcement Learning", Sec. 3.3: an LSTM policy trained with PPO on whole trials.
@@ -67,8 +76,25 @@ class RL2(RecurrentPPO):
     boundary) and carries its hidden state h_{t+1} = C(x_t, h_t) across the ``episodes_per_trial`` episodes of
     one task; a trial wrapper (:class:`~sb3_meta.TrialWrapper`) reports "done" only at the trial's end, so
     that sb3-contrib's ``RecurrentPPO`` resets the state, cuts its sequences and its GAE only between trials.
-    The meta-objective is the expected trial return, Σ over the trial's steps of γ^t r_t. The LSTM policies
-    are sb3-contrib's with a fast path for training sequences (see :mod:`sb3_meta.rl2.policies`).
+    The meta-objective is the expected trial return, Σ over the trial's steps of γ^t r_t.
+
+    Defaults: the paper's Appendix B values where they work (β = 1e-3, GAE λ = 0.997, clip 0.2, entropy
+    1e-3, max grad norm 1.0, 64 parallel samplers in its 40–128), with two exceptions. The value baseline is
+    on (``vf_coef=0.5``, paper: 0, "value baseline disabled"): PPO's advantages then come from a critic that
+    is never fitted, a random baseline, and the critic is what lets the long 5-episode trials (up to 500
+    steps at γ = 0.99) be credited with low variance. And the critic has memory: it reads the actor's LSTM
+    (``shared_lstm=True``; its value loss does not train the LSTM), as the value of a step of a trial depends
+    on what the trial has revealed so far; a critic LSTM of its own (``enable_critic_lstm=True``) doubles the
+    LSTM cost. The rollout shape (64 envs x 128 steps, minibatches of 2,048 steps, 4 epochs) was chosen by
+    measurement and a learning check (see the package README, "Speed").
+
+    Training runs two fast paths, both tested equal to sb3-contrib's (:mod:`sb3_meta.rl2.policies`): the
+    updates see the real steps only (:class:`~sb3_meta.rl2.buffers.PackedRecurrentRolloutBuffer`, no padding),
+    and collection runs one fused LSTM step per env step. Truncated backpropagation: a sequence is cut at
+    each trial start, at the rollout's end and at minibatch boundaries; a sequence cut inside a trial starts
+    from the LSTM state recorded during collection (sb3-contrib's rule), so the trial's memory is carried into
+    the next rollout and minibatch, and only the gradient stops at the cut. ``n_steps`` may therefore be
+    shorter than a trial.
 
     :param policy: ``"MlpLstmPolicy"`` (flat observations), ``"CnnLstmPolicy"`` (images) or
         ``"MultiInputLstmPolicy"`` (dict observations), or a ``RecurrentActorCriticPolicy`` subclass
@@ -78,7 +104,7 @@ class RL2(RecurrentPPO):
     :param explore_episodes: the first ``explore_episodes`` episodes of each trial are explore episodes
         (paper: 3); evaluation reports their mean return apart from the exploit episodes'. RL² learns from
         all rewards; ``ERL2`` masks the explore episodes' rewards.
-    :param n_envs: number of parallel trial envs built from an env id or callable
+    :param n_envs: number of parallel trial envs built from an env id or callable (paper: 40–128 samplers)
     :param learning_rate: Adam step size, or a schedule of the remaining progress (paper's β: 1e-3)
     :param n_steps: steps per sub-env per update (a rollout holds ``n_steps * n_envs`` steps)
     :param batch_size: minibatch size (in steps)
@@ -89,7 +115,7 @@ class RL2(RecurrentPPO):
     :param clip_range_vf: clipping of the value-function update, or None
     :param normalize_advantage: whether to normalise advantages per minibatch
     :param ent_coef: entropy bonus coefficient (paper: 1e-3)
-    :param vf_coef: value loss coefficient (paper: 0, value baseline disabled)
+    :param vf_coef: value loss coefficient (paper: 0, value baseline disabled; see above why not here)
     :param max_grad_norm: gradient-norm clipping (paper: 0.9–1.0)
     :param use_sde: generalised state-dependent exploration (continuous actions)
     :param sde_sample_freq: resampling period of the gSDE noise (-1: once per rollout)
@@ -104,7 +130,8 @@ class RL2(RecurrentPPO):
     :param env_kwargs: keyword arguments for the env made from an env id
     :param stats_window_size: window for the rollout logging (trial returns, trial lengths)
     :param tensorboard_log: tensorboard log folder (None: no tensorboard)
-    :param policy_kwargs: keyword arguments of the policy (``lstm_hidden_size``, ``n_lstm_layers``, ...)
+    :param policy_kwargs: keyword arguments of the policy (``lstm_hidden_size``, ``n_lstm_layers``, ...);
+        unless it sets ``shared_lstm`` or ``enable_critic_lstm``, the critic reads the actor's LSTM
     :param verbose: 0 silent, 1 info, 2 debug
     :param seed: seed of the random generators (sub-env ``i`` of a built env gets ``seed + i``)
     :param device: torch device
@@ -123,19 +150,19 @@ class RL2(RecurrentPPO):
         env: EnvArg,
         episodes_per_trial: int = 5,
         explore_episodes: int = 3,
-        n_envs: int = 8,
-        learning_rate: float | Schedule = 3e-4,
+        n_envs: int = 64,
+        learning_rate: float | Schedule = 1e-3,
         n_steps: int = 128,
-        batch_size: int | None = 128,
-        n_epochs: int = 10,
+        batch_size: int | None = 2048,
+        n_epochs: int = 4,
         gamma: float = 0.99,
-        gae_lambda: float = 0.95,
+        gae_lambda: float = 0.997,
         clip_range: float | Schedule = 0.2,
         clip_range_vf: float | Schedule | None = None,
         normalize_advantage: bool = True,
-        ent_coef: float = 0.0,
+        ent_coef: float = 1e-3,
         vf_coef: float = 0.5,
-        max_grad_norm: float = 0.5,
+        max_grad_norm: float = 1.0,
         use_sde: bool = False,
         sde_sample_freq: int = -1,
         target_kl: float | None = None,
@@ -189,7 +216,7 @@ class RL2(RecurrentPPO):
             target_kl=target_kl,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
+            policy_kwargs=with_critic_memory(policy_kwargs),
             verbose=verbose,
             seed=seed,
             device=device,

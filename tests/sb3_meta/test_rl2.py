@@ -45,7 +45,8 @@ def test_trial_semantics_in_the_learner() -> None:
         explore_episodes=1,
         n_envs=2,
         n_steps=18,
-        policy_kwargs=TINY,
+        # a critic LSTM of its own: the scripted task id (850) in the input saturates the shared one at init
+        policy_kwargs=dict(TINY, enable_critic_lstm=True),
         seed=0,
     )
     collect_one_rollout(model)
@@ -143,7 +144,8 @@ def test_loaded_erl2_masks_as_the_saved_one(tmp_path: Any) -> None:
 
 def test_fast_lstm_path_equals_the_per_step_loop() -> None:
     venv = make_vec_env(lambda: TrialWrapper(HiddenArmBanditEnv(pulls_per_episode=3), 3), n_envs=4, seed=0)
-    kwargs: dict[str, Any] = dict(n_steps=40, batch_size=64, seed=0, policy_kwargs=dict(lstm_hidden_size=16))
+    kwargs: dict[str, Any] = dict(n_steps=40, batch_size=64, seed=0)
+    kwargs["policy_kwargs"] = dict(lstm_hidden_size=16, enable_critic_lstm=True)  # sb3-contrib's default critic
     stock = RecurrentPPO("MlpLstmPolicy", venv, **kwargs)
     fast = RL2("MlpLstmPolicy", venv, episodes_per_trial=3, explore_episodes=1, **kwargs)
     fast.policy.load_state_dict(stock.policy.state_dict())

@@ -1,10 +1,11 @@
-"""The RL2 benchmark module runs end to end at tiny size (its figures come from the full-size run)."""
+"""The RL2 benchmark module runs end to end at tiny size (its figures come from the full-size runs)."""
 
 from __future__ import annotations
 
 import pytest
 
-from sb3_meta.rl2.benchmark import main
+from sb3_meta.rl2.benchmark import LEARNERS, _OldPathRL2, main
+from sb3_meta.rl2.buffers import PackedRecurrentRolloutBuffer
 
 
 def test_benchmark_runs_at_tiny_size(capsys: pytest.CaptureFixture[str]) -> None:
@@ -12,7 +13,19 @@ def test_benchmark_runs_at_tiny_size(capsys: pytest.CaptureFixture[str]) -> None
     argv += ["--episodes-per-trial", "2", "--n-envs", "2", "--n-steps", "16", "--batch-size", "16"]
     # --threads 0 keeps torch's thread count: toggling it in-process can upset other tests (see test_zoo.run).
     result = main([*argv, "--n-epochs", "1", "--lstm-hidden-size", "8", "--threads", "0"])
-    assert [len(rates) for rates in result["rates"].values()] == [1, 1]
+    assert [len(result["rates"][name]) for name in LEARNERS] == [1, 1, 1]
     assert all(rate > 0 for rates in result["rates"].values() for rate in rates)
-    assert result["speedup"] == pytest.approx(result["medians"]["RL2"] / result["medians"]["RecurrentPPO"])
-    assert "speedup (ratio of medians)" in capsys.readouterr().out
+    medians = result["medians"]
+    assert result["speedup"]["RecurrentPPO"] == pytest.approx(medians["RL2"] / medians["RecurrentPPO"])
+    assert result["minutes_per_25M"] == pytest.approx(25e6 / medians["RL2"] / 60)
+    out = capsys.readouterr().out
+    assert "RL2 / RL2 (old path)" in out and "CPU-minutes" in out
+
+
+def test_the_old_path_is_sb3_contribs_buffer() -> None:
+    from sb3_meta.rl2.benchmark import _trial_vec_env
+
+    venv = _trial_vec_env("sb3_meta.common.envs.bandit:HiddenArmBandit-v0", 2, 2, 0, "dummy")
+    old = _OldPathRL2("MlpLstmPolicy", venv, episodes_per_trial=2, explore_episodes=1, n_steps=8, eval_freq=0)
+    assert not isinstance(old.rollout_buffer, PackedRecurrentRolloutBuffer)
+    assert not old._packed_training()

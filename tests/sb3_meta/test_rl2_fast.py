@@ -24,7 +24,9 @@ CRITICS = {
     "shared LSTM": dict(shared_lstm=True, enable_critic_lstm=False),
     "no memory": dict(enable_critic_lstm=False),
 }
-ARRAYS = ("observations", "actions", "rewards", "episode_starts", "values", "log_probs", "returns", "advantages")
+# torch.lstm_cell (fused step) and nn.LSTM's oneDNN kernel (sb3-contrib) round differently in the last bit
+EXACT = ("observations", "actions", "rewards", "episode_starts")
+CLOSE = ("values", "log_probs", "returns", "advantages")
 STATES = ("hidden_states_pi", "cell_states_pi", "hidden_states_vf", "cell_states_vf")
 
 
@@ -35,7 +37,10 @@ def bandit_trials(n_envs: int = 4) -> Any:
 
 def stock_and_fast(critic: dict[str, Any], **kwargs: Any) -> tuple[RecurrentPPO, RL2]:
     """sb3-contrib's RecurrentPPO and RL2 with the same weights on identical envs."""
-    kwargs = dict(n_steps=40, batch_size=64, seed=0, policy_kwargs=dict(lstm_hidden_size=16, **critic), **kwargs)
+    # RecurrentPPO's defaults where RL2's differ
+    stock_defaults = dict(learning_rate=3e-4, n_epochs=10, gae_lambda=0.95, ent_coef=0.0, max_grad_norm=0.5)
+    kwargs = dict(stock_defaults, n_steps=40, batch_size=64, seed=0, **kwargs)
+    kwargs["policy_kwargs"] = dict(lstm_hidden_size=16, **critic)
     stock = RecurrentPPO("MlpLstmPolicy", bandit_trials(), **kwargs)
     fast = RL2("MlpLstmPolicy", bandit_trials(), episodes_per_trial=3, explore_episodes=1, eval_freq=0, **kwargs)
     fast.policy.load_state_dict(stock.policy.state_dict())
@@ -51,16 +56,29 @@ def collect(model: RecurrentPPO, rollouts: int = 1, torch_seed: int = 7) -> None
         model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=model.n_steps)
 
 
+def same_rollout(stock: RecurrentPPO, fast: RL2) -> None:
+    """Collect one rollout with sb3-contrib's code and give RL2's buffer the same data."""
+    collect(stock)
+    collect(fast)
+    for name in EXACT + CLOSE + STATES:
+        setattr(fast.rollout_buffer, name, getattr(stock.rollout_buffer, name).copy())
+
+
 @pytest.mark.parametrize("critic", CRITICS.values(), ids=CRITICS.keys())
 def test_fused_collection_fills_the_buffer_as_sb3_contrib(critic: dict[str, Any]) -> None:
     stock, fast = stock_and_fast(critic)
     assert isinstance(fast.rollout_buffer, PackedRecurrentRolloutBuffer)
     collect(stock, rollouts=2)
     collect(fast, rollouts=2)
-    for name in ARRAYS + STATES:
+    for name in EXACT:  # the same random draws give the same actions, hence the same trials
         np.testing.assert_array_equal(getattr(fast.rollout_buffer, name), getattr(stock.rollout_buffer, name), name)
-    for got, want in zip(fast._last_lstm_states, stock._last_lstm_states, strict=True):  # type: ignore[arg-type]
-        assert th.equal(got[0], want[0]) and th.equal(got[1], want[1])
+    for name in CLOSE + STATES:
+        got, want = getattr(fast.rollout_buffer, name), getattr(stock.rollout_buffer, name)
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6, err_msg=name)
+    assert np.abs(stock.rollout_buffer.hidden_states_vf).max() > 0.01
+    for got_states, want_states in zip(fast._last_lstm_states, stock._last_lstm_states, strict=True):  # type: ignore[arg-type]
+        for got, want in zip(got_states, want_states, strict=True):
+            th.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
 
 
 def test_fused_step_samples_gaussian_actions_as_sb3() -> None:
@@ -77,17 +95,18 @@ def test_fused_step_samples_gaussian_actions_as_sb3() -> None:
     th.manual_seed(3)
     with th.no_grad():
         stock = policy.forward(obs, states, starts)
+    assert not th.equal(fused[0], policy.action_net(policy.mlp_extractor.forward_actor(fused[3].pi[0][0])))
     for got, want in zip(fused[:3], stock[:3], strict=True):
-        assert th.equal(got, want)
+        th.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
     for got_state, want_state in zip(fused[3], stock[3], strict=True):
-        assert th.equal(got_state[0], want_state[0]) and th.equal(got_state[1], want_state[1])
+        th.testing.assert_close(got_state[0], want_state[0], rtol=1e-5, atol=1e-6)
+        th.testing.assert_close(got_state[1], want_state[1], rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.parametrize("critic", CRITICS.values(), ids=CRITICS.keys())
 def test_packed_pass_equals_sb3_contrib_padded_pass(critic: dict[str, Any]) -> None:
     stock, fast = stock_and_fast(critic)
-    collect(stock)
-    collect(fast)
+    same_rollout(stock, fast)
     np.random.seed(11)  # noqa: NPY002  (sb3-contrib's buffer draws from np.random)
     stock_batches = list(stock.rollout_buffer.get(batch_size=64))
     np.random.seed(11)  # noqa: NPY002  (sb3-contrib's buffer draws from np.random)
@@ -135,8 +154,7 @@ def test_training_update_equals_sb3_contrib(clip_range_vf: float | None) -> None
     # turn float-level differences of near-zero gradients into full steps).
     critic = dict(enable_critic_lstm=True, optimizer_class=th.optim.SGD)
     stock, fast = stock_and_fast(critic, n_epochs=2, learning_rate=0.05, clip_range_vf=clip_range_vf, ent_coef=0.01)
-    collect(stock)
-    collect(fast)
+    same_rollout(stock, fast)
     logged = []
     for model in (stock, fast):
         model.set_logger(configure(None, [""]))
