@@ -110,6 +110,7 @@ def run_benchmark(
     critic: str = "own",
     learners: Sequence[str] = LEARNERS,
     vec_env: str = "dummy",
+    rl2_shape: tuple[int, int] | None = None,
     threads: int | None = 1,
     seed: int = 0,
     verbose: bool = True,
@@ -118,9 +119,10 @@ def run_benchmark(
     """Alternate timed runs of ``learners``; return their rates per run, the medians and the ratios to RL2.
 
     ``critic`` is ``"own"`` (a critic LSTM), ``"shared"`` (the critic reads the actor's LSTM) or ``"none"``
-    (a linear critic); ``extra`` goes to all constructors (``learning_rate``, ``gae_lambda``, ...). ``threads``
-    sets torch's intra-op threads for the rest of the process (``None`` leaves them; raising the count again in
-    one process breaks batched ``torch.linalg.solve`` with torch 2.13, so it is not restored).
+    (a linear critic); ``rl2_shape`` = ``(n_envs, n_steps)`` gives the ``RL2`` learner another rollout shape
+    than the others (same steps per run); ``extra`` goes to all constructors (``learning_rate``, ...).
+    ``threads`` sets torch's intra-op threads for the rest of the process (``None`` leaves them; raising the
+    count again in one process breaks batched ``torch.linalg.solve`` with torch 2.13, so it is not restored).
     """
     if threads is not None:
         th.set_num_threads(threads)
@@ -141,7 +143,10 @@ def run_benchmark(
     for repeat in range(repeats):
         order = list(learners) if repeat % 2 == 0 else list(reversed(learners))
         for learner in order:
-            cpu, wall = time_learn(learner, env_id, timesteps, episodes_per_trial, seed, vec_env, **dict(hyper))
+            settings = dict(hyper)
+            if learner == "RL2" and rl2_shape is not None:
+                settings.update(n_envs=rl2_shape[0], n_steps=rl2_shape[1])
+            cpu, wall = time_learn(learner, env_id, timesteps, episodes_per_trial, seed, vec_env, **settings)
             cpu_rates[learner].append(cpu)
             wall_rates[learner].append(wall)
             if verbose:
@@ -157,6 +162,7 @@ def run_benchmark(
         "medians": medians,
         "wall_medians": {name: statistics.median(values) for name, values in wall_rates.items()},
         "hyperparameters": {**hyper, "episodes_per_trial": episodes_per_trial, "timesteps": timesteps},
+        "rl2_shape": rl2_shape,
     }
     if "RL2" in medians:
         result["speedup"] = {name: medians["RL2"] / rate for name, rate in medians.items() if name != "RL2"}
@@ -164,6 +170,8 @@ def run_benchmark(
     if verbose:
         setup = f"{n_envs} envs x {n_steps} steps, batch {batch_size}, {n_epochs} epochs, LSTM {lstm_hidden_size}"
         print(f"\n{env_id} ({vec_env} vec env), {setup}, critic {critic}; {timesteps} steps per run, {repeats} runs")
+        if rl2_shape is not None:
+            print(f"RL2 with {rl2_shape[0]} envs x {rl2_shape[1]} steps")
         for name, rate in medians.items():
             print(f"median {name:<15} {rate:9.0f} env steps/CPU-s")
         for name, ratio in result.get("speedup", {}).items():
@@ -193,6 +201,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--critic", choices=sorted(CRITICS), help="critic: own LSTM, shared LSTM, or none")
     parser.add_argument("--learners", nargs="+", choices=LEARNERS, default=list(LEARNERS))
     parser.add_argument("--vec-env", choices=("dummy", "batched"), help="DummyVecEnv or krazy_gym's batched env")
+    parser.add_argument(
+        "--rl2-shape", type=int, nargs=2, metavar=("N_ENVS", "N_STEPS"), help="another rollout shape for RL2 only"
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
@@ -206,6 +217,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         repeats=args.repeats,
         episodes_per_trial=args.episodes_per_trial,
         learners=args.learners,
+        rl2_shape=tuple(args.rl2_shape) if args.rl2_shape else None,
         threads=args.threads or None,
         seed=args.seed,
         **settings,
