@@ -85,8 +85,9 @@ class RL2(RecurrentPPO):
     steps at γ = 0.99) be credited with low variance. And the critic has memory: it reads the actor's LSTM
     (``shared_lstm=True``; its value loss does not train the LSTM), as the value of a step of a trial depends
     on what the trial has revealed so far; a critic LSTM of its own (``enable_critic_lstm=True``) doubles the
-    LSTM cost. The rollout shape (64 envs x 128 steps, minibatches of 2,048 steps, 4 epochs) was chosen by
-    measurement and a learning check (see the package README, "Speed").
+    LSTM cost. The rollout shape (64 envs x 128 steps, minibatches of 2,048 steps) was chosen by measurement
+    and a learning check (see the package README, "Speed"); 4 epochs is a middle value of the paper's 1–20
+    meta gradient steps (not tuned).
 
     Training runs two fast paths, both tested equal to sb3-contrib's (:mod:`sb3_meta.rl2.policies`): the
     updates see the real steps only (:class:`~sb3_meta.rl2.buffers.PackedRecurrentRolloutBuffer`, no padding),

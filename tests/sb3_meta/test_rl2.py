@@ -345,3 +345,21 @@ def test_bad_input() -> None:
         RL2("MlpLstmPolicy", DummyVecEnv([lambda: TrialWrapper(HiddenArmBanditEnv(), 2)]), explore_episodes=1)
     with pytest.raises(TypeError, match="set_task"):
         RL2("MlpLstmPolicy", "CartPole-v1")
+
+
+@pytest.mark.parametrize("cls", [RL2, ERL2])
+def test_the_default_critic_has_memory(cls: type[RL2]) -> None:
+    model = cls("MlpLstmPolicy", HiddenArmBanditEnv, episodes_per_trial=4, n_envs=2, policy_kwargs=TINY)
+    assert model.policy.shared_lstm and model.policy.lstm_critic is None and model.policy.critic is None
+    # the critic's value changes with what the trial has shown (the LSTM state), for the same observation
+    obs = th.zeros(2, *model.observation_space.shape)
+    states = (th.zeros(1, 2, 8), th.stack([th.zeros(1, 8), th.ones(1, 8)], dim=1))
+    with th.no_grad():
+        values = model.policy.predict_values(obs, states, th.zeros(2)).flatten()
+    assert abs(float(values[0] - values[1])) > 1e-4
+    own = cls("MlpLstmPolicy", HiddenArmBanditEnv, episodes_per_trial=4, policy_kwargs=dict(enable_critic_lstm=True))
+    assert own.policy.lstm_critic is not None and not own.policy.shared_lstm
+    memoryless = cls(
+        "MlpLstmPolicy", HiddenArmBanditEnv, episodes_per_trial=4, policy_kwargs=dict(enable_critic_lstm=False)
+    )
+    assert memoryless.policy.critic is not None, "an explicit choice is kept"

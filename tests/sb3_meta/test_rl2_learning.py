@@ -37,3 +37,11 @@ def test_resetting_the_state_at_inner_episodes_fails(memoryless_exploit: float) 
     run = train_and_evaluate(ResetAtInnerBoundariesPolicy)
     print(f"reset variant: explore {run.explore:.3f}, exploit {run.exploit:.3f}, memoryless {memoryless_exploit:.3f}")
     assert not learned_to_explore(run.explore, run.exploit, memoryless_exploit), (run, memoryless_exploit)
+
+
+@pytest.mark.slow
+def test_rl2_keeps_the_trial_memory_across_rollouts_shorter_than_a_trial(memoryless_exploit: float) -> None:
+    # 256 envs x 4 steps: every 8-step trial spans two rollouts; the state carried from collection keeps it whole.
+    run = train_and_evaluate("MlpLstmPolicy", n_envs=256, n_steps=4)
+    print(f"RL2 256x4: explore {run.explore:.3f}, exploit {run.exploit:.3f}, memoryless {memoryless_exploit:.3f}")
+    assert learned_to_explore(run.explore, run.exploit, memoryless_exploit), (run, memoryless_exploit)
