@@ -23,7 +23,7 @@ from sb3_meta.rl2.evaluation import draw_held_out_tasks
 TINY = dict(lstm_hidden_size=8, net_arch=[8])
 
 
-def collect_one_rollout(model: RL2) -> None:
+def collect_one_rollout(model: RecurrentPPO) -> None:
     """Fill model.rollout_buffer once, without training."""
     _, callback = model._setup_learn(model.n_steps * model.n_envs, None)
     assert model.env is not None
@@ -45,7 +45,8 @@ def test_trial_semantics_in_the_learner() -> None:
         explore_episodes=1,
         n_envs=2,
         n_steps=18,
-        policy_kwargs=TINY,
+        # a critic LSTM of its own: the scripted task id (850) in the input saturates the shared one at init
+        policy_kwargs=dict(TINY, enable_critic_lstm=True),
         seed=0,
     )
     collect_one_rollout(model)
@@ -115,8 +116,7 @@ def test_erl2_masks_explore_rewards_for_the_gradient(explore_episodes: int) -> N
         np.testing.assert_array_equal(model.rollout_buffer.observations[1:, env, -2], rewards[:-1])
     assert [info["r"] for info in model.ep_info_buffer] == [pytest.approx(rewards.sum())] * 2
     sample = next(model.rollout_buffer.get(batch_size=None))
-    # What the learner's minibatches carry (padded sequences: the mask drops the padding).
-    used = sample.advantages[sample.mask > 0].numpy()
+    used = sample.advantages.numpy()  # what the learner's minibatches carry (real steps only)
     np.testing.assert_allclose(np.sort(used), np.sort(np.tile(expected, 2)), rtol=1e-6)
 
 
@@ -144,13 +144,14 @@ def test_loaded_erl2_masks_as_the_saved_one(tmp_path: Any) -> None:
 
 def test_fast_lstm_path_equals_the_per_step_loop() -> None:
     venv = make_vec_env(lambda: TrialWrapper(HiddenArmBanditEnv(pulls_per_episode=3), 3), n_envs=4, seed=0)
-    kwargs: dict[str, Any] = dict(n_steps=40, batch_size=64, seed=0, policy_kwargs=dict(lstm_hidden_size=16))
+    kwargs: dict[str, Any] = dict(n_steps=40, batch_size=64, seed=0)
+    kwargs["policy_kwargs"] = dict(lstm_hidden_size=16, enable_critic_lstm=True)  # sb3-contrib's default critic
     stock = RecurrentPPO("MlpLstmPolicy", venv, **kwargs)
     fast = RL2("MlpLstmPolicy", venv, episodes_per_trial=3, explore_episodes=1, **kwargs)
     fast.policy.load_state_dict(stock.policy.state_dict())
-    collect_one_rollout(fast)
+    collect_one_rollout(stock)  # sb3-contrib's buffer: padded minibatches
     n_batches = 0
-    for batch in fast.rollout_buffer.get(batch_size=64):
+    for batch in stock.rollout_buffer.get(batch_size=64):
         starts = batch.episode_starts.reshape(len(batch.lstm_states.pi[0][0]), -1)
         assert starts[:, 0].any() and not starts[:, 1:].any(), "buffer sequences start episodes at their first step"
         outputs = []
@@ -344,3 +345,21 @@ def test_bad_input() -> None:
         RL2("MlpLstmPolicy", DummyVecEnv([lambda: TrialWrapper(HiddenArmBanditEnv(), 2)]), explore_episodes=1)
     with pytest.raises(TypeError, match="set_task"):
         RL2("MlpLstmPolicy", "CartPole-v1")
+
+
+@pytest.mark.parametrize("cls", [RL2, ERL2])
+def test_the_default_critic_has_memory(cls: type[RL2]) -> None:
+    model = cls("MlpLstmPolicy", HiddenArmBanditEnv, episodes_per_trial=4, n_envs=2, policy_kwargs=TINY)
+    assert model.policy.shared_lstm and model.policy.lstm_critic is None and model.policy.critic is None
+    # the critic's value changes with what the trial has shown (the LSTM state), for the same observation
+    obs = th.zeros(2, *model.observation_space.shape)
+    states = (th.zeros(1, 2, 8), th.stack([th.zeros(1, 8), th.ones(1, 8)], dim=1))
+    with th.no_grad():
+        values = model.policy.predict_values(obs, states, th.zeros(2)).flatten()
+    assert abs(float(values[0] - values[1])) > 1e-4
+    own = cls("MlpLstmPolicy", HiddenArmBanditEnv, episodes_per_trial=4, policy_kwargs=dict(enable_critic_lstm=True))
+    assert own.policy.lstm_critic is not None and not own.policy.shared_lstm
+    memoryless = cls(
+        "MlpLstmPolicy", HiddenArmBanditEnv, episodes_per_trial=4, policy_kwargs=dict(enable_critic_lstm=False)
+    )
+    assert memoryless.policy.critic is not None, "an explicit choice is kept"
