@@ -214,7 +214,7 @@ def test_krazy_gym_batched_env_one_task_per_trial_in_training_and_evaluation() -
         assert any(a[0] != b[0] for a, b in zip(trials, trials[1:], strict=False))
     eval_probe = TaskProbe(VecTrialWrapper(krazy_gym.make_vec_env("KrazyWorld-v0", n_envs=n_envs, seed=1), episodes))
     tasks = krazy_gym.make_vec_env("KrazyWorld-v0", n_envs=1, seed=5).env_method("sample_tasks", n_envs)[0]
-    evaluate_meta_policy(model, tasks, eval_env=eval_probe)
+    evaluate_meta_policy(model, tasks, trials_per_task=1, eval_env=eval_probe)  # sub-env i plays tasks[i] first
     for env, task in enumerate(tasks):
         steps = eval_probe.trials(env)[0]
         assert all(played == task for played in steps)
