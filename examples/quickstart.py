@@ -13,6 +13,7 @@ from sb3_meta import EMAML, evaluate_meta_policy
 from sb3_meta.experiments import held_out_tasks, random_agent
 from sb3_meta.experiments.callbacks import LearningCurveCallback
 from sb3_meta.experiments.figures import learning_curves
+from sb3_meta.experiments.statistics import paired_gain
 
 parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 parser.add_argument("--out", type=Path, default=Path("quickstart"), help="output folder")
@@ -38,14 +39,20 @@ curve = LearningCurveCallback(test_tasks, eval_every=5 * model.n_tasks * model.n
 model.learn(total_timesteps=timesteps, callback=curve, progress_bar=True)
 model.save(args.out / "emaml_krazy_world")
 
-report = evaluate_meta_policy(model, test_tasks)  # one VPG step per task from fresh samples (Appendix C)
+# One VPG step per task from fresh samples (Appendix C); the control: the same architecture, untrained, after the
+# same step. What meta-training added is the gap between the two.
+report = evaluate_meta_policy(model, test_tasks, controls=True)
 assert report.pre_update_returns is not None and report.post_update_returns is not None
+assert report.untrained is not None and report.untrained.post_update_returns is not None
+gain = paired_gain(report.post_update_returns[:, None], report.untrained.post_update_returns[:, None])
 goals = report.heuristics["goals"]
 print(f"\nE-MAML after {model.num_timesteps:,} env steps, on {len(test_tasks)} held-out Krazy World tasks")
-print(f"  {'':<28} {'return (goals / episode)':>24}")
-print(f"  {'random agent':<28} {random['return_mean']:>24.3f}")
-print(f"  {'E-MAML before adaptation':<28} {np.mean(report.pre_update_returns):>24.3f}")
-print(f"  {'E-MAML after one update':<28} {np.mean(report.post_update_returns):>24.3f}")
+print(f"  {'':<36} {'return (goals / episode)':>24}")
+print(f"  {'random agent':<36} {random['return_mean']:>24.3f}")
+print(f"  {'untrained policy after one update':<36} {np.mean(report.untrained.post_update_returns):>24.3f}")
+print(f"  {'E-MAML before adaptation':<36} {np.mean(report.pre_update_returns):>24.3f}")
+print(f"  {'E-MAML after one update':<36} {np.mean(report.post_update_returns):>24.3f}")
+print(f"  meta-learning gain (after one update, E-MAML minus untrained): {gain} (95 % bootstrap over tasks)")
 print(f"  tasks where adaptation helped: {np.mean(report.post_update_returns > report.pre_update_returns):.0%}")
 print(f"  goals per episode after adaptation, best task: {goals.max():.2f}")
 
