@@ -324,7 +324,7 @@ def summary_markdown(
     if estimate_full_scale and total_hours:
         lines += [
             "",
-            f"One seed of every run above at full scale: {total_hours:.0f} h of one worker "
+            f"One seed of every run above at full scale: {total_hours:.1f} h of one worker "
             f"(× {len(BUDGETS['full'].seeds)} seeds for the full budget's default, divided by `--workers`).",
         ]
     if unfinished:
