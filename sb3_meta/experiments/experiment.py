@@ -232,7 +232,7 @@ def statistics_markdown(task_rows: Sequence[Row], random: Mapping[str, Row], rep
         lines.append(
             f"| {env} | {LABELS.get(algo, algo)} | {trained.shape[0]} | {interval_estimate(iqm, trained, reps=reps)} "
             f"| {interval_estimate(iqm, untrained, reps=reps)} | {random_value:.3f} | {gain}"
-            f"{' (excludes 0)' if gain.excludes(0.0) else ''} | {improvement} |"
+            f"{' (excludes 0)' if trained.shape[0] > 1 and gain.excludes(0.0) else ''} | {improvement} |"
         )
     pairs = [
         (env, a, b)

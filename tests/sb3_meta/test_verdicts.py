@@ -1,0 +1,83 @@
+"""The verdict rule on the paper's claims, on synthetic experiment folders whose answer is known."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sb3_meta.experiments.results import EVALUATION_COLUMNS, TASK_COLUMNS, write_rows
+from sb3_meta.experiments.verdicts import decide_claims, main
+
+STEPS = (0, 5_000_000, 10_000_000, 25_000_000)
+
+
+def write_folder(out: Path, offsets: dict[str, float], seeds: int = 4, noise: float = 0.05) -> None:
+    """MAML and E-MAML on KrazyWorld-v0: per task a base score plus the algorithm's offset and noise."""
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0, 1, size=32)
+    tasks, evaluations = [], []
+    for algo, offset in offsets.items():
+        for seed in range(seeds):
+            for evaluation, steps in enumerate(STEPS):
+                scores = base + offset + noise * rng.standard_normal(base.size)
+                for task, score in enumerate(scores):
+                    row = {"env": "KrazyWorld-v0", "algo": algo, "seed": seed, "policy": "trained"}
+                    row |= {"evaluation": evaluation, "env_steps": steps, "task": task}
+                    tasks.append(row | {"before_return": 0.0, "adapted_return": float(score)})
+                evaluation_row = dict.fromkeys(EVALUATION_COLUMNS)
+                evaluation_row |= {"env": "KrazyWorld-v0", "algo": algo, "seed": seed, "evaluation": evaluation}
+                evaluations.append(evaluation_row | {"env_steps": steps, "tile_types_visited": 0.4 + offset})
+    write_rows(out / "task_returns.csv", tasks, TASK_COLUMNS)
+    write_rows(out / "evaluations.csv", evaluations, EVALUATION_COLUMNS)
+
+
+@pytest.mark.parametrize(
+    ("offsets", "seeds", "noise", "expected"),
+    [
+        ({"maml": 0.0, "emaml": 0.2}, 4, 0.05, "reproduced"),
+        ({"maml": 0.2, "emaml": 0.0}, 4, 0.05, "not reproduced"),  # the opposite, clearly
+        ({"maml": 0.0, "emaml": 0.0}, 4, 0.001, "not reproduced"),  # no effect, tight interval
+        (
+            {"maml": 0.0, "emaml": 0.0},
+            8,
+            0.3,
+            "inconclusive",
+        ),  # no effect, wide interval (seeded: 2 in 20 such folders fall outside)
+        ({"maml": 0.0, "emaml": 0.2}, 2, 0.05, "inconclusive"),  # too few seeds
+    ],
+)
+def test_emaml_faster_claim(tmp_path: Path, offsets: dict[str, float], seeds: int, noise: float, expected: str) -> None:
+    write_folder(tmp_path, offsets, seeds, noise)
+    first = decide_claims(tmp_path, reps=300)[0]
+    assert first.verdict == expected, first.evidence
+
+
+def test_claims_without_runs_are_not_run_and_the_cli_prints_the_table(tmp_path: Path, capsys) -> None:
+    write_folder(tmp_path, {"maml": 0.0, "emaml": 0.2})
+    verdicts = decide_claims(tmp_path, reps=100)
+    assert [v.verdict for v in verdicts[1:]] == ["not run"] * 4
+    assert "RL²" in verdicts[1].evidence
+    table = main(["--out", str(tmp_path)])
+    assert "**reproduced**" in table and capsys.readouterr().out.startswith("| the paper's claim")
+
+
+def test_cli_refuses_a_folder_without_results(tmp_path: Path) -> None:
+    with pytest.raises(SystemExit):
+        main(["--out", str(tmp_path)])
+
+
+@pytest.mark.parametrize(("seeds", "says_excludes"), [(1, False), (3, True)])
+def test_summary_claims_an_interval_only_over_several_seeds(seeds: int, says_excludes: bool) -> None:
+    """With one seed the bootstrap interval collapses to the point: summary.md must not call it evidence."""
+    from sb3_meta.experiments.experiment import statistics_markdown
+
+    rows = []
+    for seed in range(seeds):
+        for task in range(8):
+            key = {"env": "KrazyWorld-v0", "algo": "maml", "seed": seed, "env_steps": 0, "task": task}
+            rows.append(key | {"policy": "untrained", "evaluation": 0, "before_return": 0.0, "adapted_return": 0.1})
+            rows.append(key | {"policy": "trained", "evaluation": 1, "before_return": 0.0, "adapted_return": 0.5})
+    text = "\n".join(statistics_markdown(rows, {}, reps=100))
+    assert ("(excludes 0)" in text) == says_excludes
