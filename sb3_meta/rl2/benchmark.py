@@ -34,7 +34,8 @@ from sb3_meta.rl2.rl2 import RL2
 
 LEARNERS = ("RecurrentPPO", "RL2 (old path)", "RL2")
 
-#: the paper experiment's RL² settings (as in sb3_meta.experiments.budgets at the time of writing)
+#: the paper experiment's RL² settings (as in sb3_meta.experiments.budgets at the time of writing), except the
+#: critic: linear here, the shared LSTM there since (``--critic shared`` measures that; about 5 % slower)
 EXPERIMENT: dict[str, Any] = dict(
     n_envs=32,
     n_steps=256,
