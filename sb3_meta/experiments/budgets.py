@@ -44,6 +44,8 @@ class Budget:
         adaptations from fresh samples; RL² family: whole trials), averaged per task
     :param maml: constructor arguments of ``MAML`` / ``EMAML`` (beyond ``n_tasks``)
     :param rl2: constructor arguments of ``RL2`` / ``ERL2`` (beyond ``n_envs``)
+    :param algo_hyperparameters: algorithm name -> constructor arguments that replace its family's (e.g.
+        E-MAML's ``meta_steps=1`` where the family takes ProMP's 5 meta steps)
     :param description: one line for ``--help`` and the logs
     """
 
@@ -57,13 +59,15 @@ class Budget:
     eval_trials: dict[str, int] = field(default_factory=lambda: {"maml": 1, "rl2": 10})
     maml: dict[str, Any] = field(default_factory=dict)
     rl2: dict[str, Any] = field(default_factory=dict)
+    algo_hyperparameters: dict[str, dict[str, Any]] = field(default_factory=dict)
     description: str = ""
 
     def hyperparameters(self, algo: str) -> dict[str, Any]:
         """Constructor keyword arguments of ``algo`` (without ``policy``, ``env`` and ``seed``)."""
+        own = self.algo_hyperparameters.get(algo, {})
         if FAMILIES[algo] == "maml":
-            return {"n_tasks": self.n_train_tasks, "eval_freq": 0, **self.maml}
-        return {"n_envs": self.n_train_tasks, "eval_freq": None, **self.rl2}
+            return {"n_tasks": self.n_train_tasks, "eval_freq": 0, **self.maml, **own}
+        return {"n_envs": self.n_train_tasks, "eval_freq": None, **self.rl2, **own}
 
     def meta_iteration_steps(self, algo: str) -> int:
         """Env steps of one meta-iteration (one meta-update) of ``algo`` under this budget."""

@@ -133,7 +133,9 @@ def run_experiment(
         for algo in algos
         for seed in seeds
     ]
-    finished = [run.check() for run in runs]  # a foreign or damaged folder stops everything before any work
+    for run in runs:  # settings an algorithm refuses stop everything before any work
+        run.check_settings()
+    finished = [run.check() for run in runs]  # so does a foreign or damaged folder
     random = random_agent_rows({run.env_name: run.held_out_env for run in runs}, budget, out, log)
     todo = [run for run, done in zip(runs, finished, strict=True) if not done]
     # The RL² family is the slower one: start it first so that parallel workers end together.

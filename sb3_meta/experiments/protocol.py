@@ -29,6 +29,7 @@ from sb3_meta.experiments.results import (
     EVALUATION_COLUMNS,
     TASK_COLUMNS,
     ExperimentFileError,
+    ExperimentSettingsError,
     Row,
     append_row,
     append_rows,
@@ -174,6 +175,17 @@ class Run:
     @property
     def label(self) -> str:
         return f"{self.env_name} {self.algo} seed {self.seed}"
+
+    def check_settings(self) -> None:
+        """Raise :class:`ExperimentSettingsError` if the algorithm refuses this run's constructor arguments
+        (checked without making an env or a network)."""
+        try:
+            ALGORITHMS[self.algo].check_arguments(POLICIES[FAMILIES[self.algo]], seed=self.seed, **self.hyperparameters)
+        except (TypeError, ValueError) as error:
+            raise ExperimentSettingsError(
+                f"{self.label} (budget {self.budget.name!r}) cannot run: {error}. Change the budget's or suite's "
+                "settings, or pass --hyperparams"
+            ) from None
 
     def check(self) -> bool:
         """Check the run's files against this run's settings; True if the run is already finished."""

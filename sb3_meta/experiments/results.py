@@ -91,6 +91,11 @@ class ExperimentFileError(Exception):
     """A result file, checkpoint or run state that cannot be used; the message says what to do."""
 
 
+class ExperimentSettingsError(ExperimentFileError):
+    """A run's settings (budget, suite and ``--hyperparams`` together) that its algorithm refuses, found before
+    any run starts; the message names the run and the fix."""
+
+
 def atomic_write(path: Path, write: Callable[[Any], None], binary: bool = False) -> None:
     """Write ``path`` through ``write(file)`` into a temporary file of the same folder, then ``os.replace``
     (:func:`~sb3_meta.common.save_util.atomic_file`: fsynced, removed on failure, and the temporaries of

@@ -109,6 +109,11 @@ _LOCOMOTION_RL2: dict[str, Any] = {
 # meta-iteration 20 x 5,000 x 2 = 200,000 env steps. RL² family (ours): trials of 2 episodes (1 explore),
 # 20 in parallel, 1,000-step rollouts (one trial). Held-out tasks: the benchmark's 50 test goals.
 _ML1_MAML: dict[str, Any] = {**_LOCOMOTION_MAML, "n_steps_per_task": 5000, "envs_per_task": 10}
+
+# E-MAML's exploration term is not importance-weighted, so it is valid only in the first meta epoch: where the
+# MAML family takes ProMP's 5 meta steps, E-MAML takes 1, so in these suites E-MAML and MAML differ in meta
+# steps as well (in the paper's Krazy World protocol both take 1).
+_ONE_META_STEP: dict[str, dict[str, Any]] = {"emaml": {"meta_steps": 1}}
 _ML1_RL2: dict[str, Any] = {**_LOCOMOTION_RL2, "n_steps": 1000, "batch_size": 5000}
 
 # The tests' size: a few meta-updates of tiny models on short episodes.
@@ -163,10 +168,12 @@ def _sized(
     random_episodes: int = 5,
     eval_trials: int | dict[str, int] = 2,
     description: str | None = None,
+    algo_hyperparameters: dict[str, dict[str, Any]] | None = None,
 ) -> Budget:
     """A budget of ``steps`` env steps a run (per family, or the same for both) evaluated every
     ``eval_interval`` (``None``: once, at the end), ``tasks`` training tasks (and as many held-out ones unless
-    ``test_tasks``), ``eval_trials`` trials per held-out task (an int: the RL² family's; the MAML family's is 1)."""
+    ``test_tasks``), ``eval_trials`` trials per held-out task (an int: the RL² family's; the MAML family's is 1),
+    ``algo_hyperparameters`` one algorithm's replacements of its family's settings."""
     timesteps = steps if isinstance(steps, dict) else {"maml": steps, "rl2": steps}
     trials = eval_trials if isinstance(eval_trials, dict) else {"maml": 1, "rl2": eval_trials}
     return Budget(
@@ -180,6 +187,7 @@ def _sized(
         eval_trials=trials,
         maml=maml,
         rl2=rl2,
+        algo_hyperparameters=algo_hyperparameters or {},
         description=description or f"{timesteps['maml'] / 1e6:g} M env steps a run, {len(seeds)} seeds",
     )
 
@@ -243,8 +251,26 @@ SUITES: dict[str, Suite] = {
         envs=("HalfCheetahVel-v0", "HalfCheetahDir-v0"),
         budgets={
             "tiny": _tiny("HalfCheetah with tiny models: checks that everything runs"),
-            "small": _sized("small", 3_200_000, 640_000, (0, 1), 40, _LOCOMOTION_MAML, _LOCOMOTION_RL2),
-            "full": _sized("full", 32_000_000, 1_600_000, (0, 1, 2), 40, _LOCOMOTION_MAML, _LOCOMOTION_RL2),
+            "small": _sized(
+                "small",
+                3_200_000,
+                640_000,
+                (0, 1),
+                40,
+                _LOCOMOTION_MAML,
+                _LOCOMOTION_RL2,
+                algo_hyperparameters=_ONE_META_STEP,
+            ),
+            "full": _sized(
+                "full",
+                32_000_000,
+                1_600_000,
+                (0, 1, 2),
+                40,
+                _LOCOMOTION_MAML,
+                _LOCOMOTION_RL2,
+                algo_hyperparameters=_ONE_META_STEP,
+            ),
         },
         algos=("maml", "emaml", "rl2", "erl2"),
         source="Finn et al. 2017 (Section 5.3); the task definitions and MAML settings of ProMP's code "
@@ -255,8 +281,12 @@ SUITES: dict[str, Suite] = {
         envs=("ML1-Reach-v0", "ML1-Push-v0", "ML1-PickPlace-v0"),
         budgets={
             "tiny": _tiny("Meta-World ML1 with tiny models: checks that everything runs"),
-            "small": _sized("small", 2_000_000, 400_000, (0, 1), 20, _ML1_MAML, _ML1_RL2),
-            "full": _sized("full", 20_000_000, 2_000_000, (0, 1, 2), 20, _ML1_MAML, _ML1_RL2),
+            "small": _sized(
+                "small", 2_000_000, 400_000, (0, 1), 20, _ML1_MAML, _ML1_RL2, algo_hyperparameters=_ONE_META_STEP
+            ),
+            "full": _sized(
+                "full", 20_000_000, 2_000_000, (0, 1, 2), 20, _ML1_MAML, _ML1_RL2, algo_hyperparameters=_ONE_META_STEP
+            ),
         },
         algos=("maml", "emaml", "rl2", "erl2"),
         source="Yu et al. 2019 (Meta-World ML1), metaworld 3.x v3 tasks, horizon 500, held-out tasks from the "

@@ -233,6 +233,15 @@ class MAML(MetaTraining):
     def _check_policy(cls, policy: Any) -> None:
         check_feed_forward_policy(cls.__name__, policy, cls.policy_aliases)
 
+    @classmethod
+    def check_arguments(cls, policy: str | type[ActorCriticPolicy] = "MlpPolicy", **kwargs: Any) -> None:
+        """Raise the ``ValueError`` that ``cls(policy, env, **kwargs)`` would raise for these constructor
+        arguments, without making an env or a network (an experiment checks all its runs this way before it
+        starts any)."""
+        model = cls(policy, None, _init_setup_model=False, **kwargs)
+        base = ("learning_rate", "stats_window_size", "seed", "policy_kwargs")
+        model._check_hyperparameters({name: kwargs[name] for name in base if name in kwargs})
+
     def _check_hyperparameters(self, arguments: dict[str, Any]) -> None:
         """Check the hyperparameters set on ``self`` and ``arguments`` (the ones not set yet) against
         :data:`MAML_RULES`, then the rules that tie them together."""

@@ -171,7 +171,7 @@ class RL2(CheckpointMixin, RecurrentPPO):
         self._check_trial_hyperparameters()
         arguments = dict(locals())
         check_hyperparameters(arguments, RL2_RULES)
-        rollout_envs = n_envs if is_env_factory(env) else getattr(env, "num_envs", 1)
+        rollout_envs = n_envs if env is None or is_env_factory(env) else getattr(env, "num_envs", 1)
         check_minibatch(batch_size, n_steps, rollout_envs, normalize_advantage)
         self.eval_freq = eval_freq
         self.n_eval_tasks = n_eval_tasks
@@ -213,6 +213,13 @@ class RL2(CheckpointMixin, RecurrentPPO):
     @classmethod
     def _check_policy(cls, policy: Any) -> None:
         check_recurrent_policy(cls.__name__, cls.policy_aliases, policy)
+
+    @classmethod
+    def check_arguments(cls, policy: str | type[RecurrentActorCriticPolicy] = "MlpLstmPolicy", **kwargs: Any) -> None:
+        """Raise the ``ValueError`` that ``cls(policy, env_id, **kwargs)`` would raise for these constructor
+        arguments, without making an env or a network (an experiment checks all its runs this way before it
+        starts any)."""
+        cls(policy, None, _init_setup_model=False, **kwargs)
 
     def _check_trial_hyperparameters(self) -> None:
         check_trial_hyperparameters(self.episodes_per_trial, self.explore_episodes)

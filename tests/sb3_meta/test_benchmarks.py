@@ -137,3 +137,34 @@ def test_a_suite_whose_package_is_missing_names_its_extra(monkeypatch: pytest.Mo
     monkeypatch.setattr(suites.importlib.util, "find_spec", lambda name: None)
     assert SUITES["locomotion"].missing_extra() == 'pip install "sb3-meta[mujoco]"'
     assert SUITES["navigation"].missing_extra() is None
+
+
+def _every_budget() -> list[tuple[str, object, str]]:
+    from sb3_meta.experiments.budgets import BUDGETS, PAPER_ALGORITHMS
+
+    cases = [(f"paper/{name}", budget, algo) for name, budget in BUDGETS.items() for algo in PAPER_ALGORITHMS]
+    for suite_name, suite in SUITES.items():
+        algos = sorted({*suite.algos, "promp"})  # ProMP runs on every suite when named with --algos
+        cases += [(f"{suite_name}/{name}", budget, algo) for name, budget in suite.budgets.items() for algo in algos]
+    return cases
+
+
+@pytest.mark.parametrize("where, budget, algo", _every_budget(), ids=lambda value: str(getattr(value, "name", value)))
+def test_every_budget_gives_every_algorithm_settings_it_accepts(where: str, budget: object, algo: str) -> None:
+    """The small and full budgets are never run by the tests, so their settings are checked here: E-MAML once got
+    ProMP's ``meta_steps=5`` in the locomotion and Meta-World suites and refused it when its first run started."""
+    run = Run("KrazyWorld-v0", "KrazyWorld-v0", algo, 0, budget, Path("unused"))  # type: ignore[arg-type]
+    run.check_settings()
+
+
+def test_settings_an_algorithm_refuses_stop_the_command_before_any_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "exp"
+    argv = ["--suite", "navigation", "--budget", "tiny", "--out", str(out), "--hyperparams", "meta_steps:3"]
+    with pytest.raises(SystemExit) as error:
+        main(argv)
+    message = capsys.readouterr().err
+    assert error.value.code == 2
+    assert "Navigation2D-v0 emaml seed 0" in message and "set meta_steps=1" in message
+    assert not (out / "runs").exists()  # MAML, listed first, did not start either
