@@ -91,19 +91,105 @@ class PolicyOutputs(nn.Module):
 
 
 def task_batched_outputs(
-    module: PolicyOutputs, adapted: Parameters, shared: Parameters, observation: Observation
+    module: PolicyOutputs,
+    adapted: Parameters,
+    shared: Parameters,
+    observation: Observation,
+    unique: UniqueRows | None = None,
 ) -> dict[str, th.Tensor]:
     """Policy outputs of every task under its own parameters.
 
     :param adapted: ``{name: [n_tasks, *shape]}``, the parameters the inner update moves
     :param shared: ``{name: tensor}``, the others, the same for every task
     :param observation: ``[n_tasks, batch, *obs_shape]`` (or a dict of such tensors)
+    :param unique: ``observation`` without its per-task duplicates (:func:`unique_rows`): the policy runs on the
+        distinct rows only and the outputs are spread back, the same values and gradients
     :return: outputs ``[n_tasks, batch, ...]``
     """
-
+    if unique is not None:
+        outputs = task_batched_outputs(module, adapted, shared, unique.observations)
+        return {key: unique.spread(value) for key, value in outputs.items()}
     if module.mlp_layers is not None:
         return _batched_mlp_outputs(module, module.mlp_layers, adapted, shared, observation)
     return vmapped_outputs(module, adapted, shared, observation)
+
+
+#: :func:`unique_rows` gives up (returns ``None``) when the distinct rows are more than this fraction of a batch
+UNIQUE_ROWS_MAX_FRACTION = 0.75
+#: and it skips observations of more entries than this (images: the comparison would cost more than it saves)
+UNIQUE_ROWS_MAX_ENTRIES = 1024
+
+
+@dataclass(frozen=True)
+class UniqueRows:
+    """A ``[n_tasks, batch, *obs_shape]`` observation tensor without its duplicate rows inside each task.
+
+    ``observations`` ``[n_tasks, n_unique, *obs_shape]`` holds each task's distinct rows (padded to the largest
+    count with rows that no entry refers to); ``inverse`` ``[n_tasks * batch]`` is, for every entry of the batch
+    in order, its row in ``observations`` flattened to ``[n_tasks * n_unique, ...]``. A policy is a function of
+    the observation row by row, so running it on the distinct rows and spreading the outputs back
+    (:meth:`spread`) gives the batch's outputs, and gradients through them are the same sums (the spread's
+    backward adds up the duplicates' contributions). In grid worlds a batch of 500 steps holds ~180-290
+    distinct observations per task: the batched forward and backward passes of the meta-objective shrink by as
+    much.
+    """
+
+    observations: th.Tensor
+    inverse: th.Tensor
+    n_tasks: int
+    batch: int
+
+    def spread(self, values: th.Tensor) -> th.Tensor:
+        """Per-row values ``[n_tasks, n_unique, ...]`` → ``[n_tasks, batch, ...]``, one for every entry."""
+        flat = values.reshape(-1, *values.shape[2:]).index_select(0, self.inverse)
+        return flat.reshape(self.n_tasks, self.batch, *values.shape[2:])
+
+
+_PROJECTIONS: dict[tuple[int, str], th.Tensor] = {}
+
+
+def _projection(size: int, device: th.device) -> th.Tensor:
+    """A fixed random float64 vector: row keys for sorting (any vector works, equal rows are checked)."""
+    key = (size, str(device))
+    if key not in _PROJECTIONS:
+        generator = th.Generator().manual_seed(size)
+        _PROJECTIONS[key] = th.randn(size, dtype=th.float64, generator=generator).to(device)
+    return _PROJECTIONS[key]
+
+
+def unique_rows(observation: Observation) -> UniqueRows | None:
+    """The distinct rows of every task's batch ``[n_tasks, batch, *obs_shape]``, or ``None`` where that does not
+    pay: a dict observation, rows of more than :data:`UNIQUE_ROWS_MAX_ENTRIES` entries, or more than
+    :data:`UNIQUE_ROWS_MAX_FRACTION` of the rows distinct.
+
+    Rows are grouped by sorting a random projection of them, and every row is then compared with its group's
+    representative: if two different rows ever share a key, this returns ``None`` and the caller runs on the
+    full batch, so the grouping is exact.
+    """
+    if isinstance(observation, dict) or observation.dim() < 3:
+        return None
+    n_tasks, batch = observation.shape[:2]
+    flat = observation.reshape(n_tasks, batch, -1)
+    if batch < 2 or flat.shape[-1] > UNIQUE_ROWS_MAX_ENTRIES:
+        return None
+    keys = flat.double() @ _projection(flat.shape[-1], flat.device)
+    sorted_keys, order = th.sort(keys, dim=1)
+    first_of_group = th.ones_like(order, dtype=th.bool)
+    first_of_group[:, 1:] = sorted_keys[:, 1:] != sorted_keys[:, :-1]
+    group = th.cumsum(first_of_group, dim=1) - 1  # of each entry, in sorted order
+    n_unique = int(group[:, -1].max()) + 1
+    if n_unique > UNIQUE_ROWS_MAX_FRACTION * batch:
+        return None
+    inverse = th.empty_like(group).scatter_(1, order, group)
+    # a representative entry of each group (slots past a task's own count keep its entry 0)
+    representative = th.zeros(n_tasks, n_unique, dtype=order.dtype, device=order.device).scatter_(1, group, order)
+    offsets = th.arange(n_tasks, device=order.device).unsqueeze(1)
+    rows = observation.reshape(n_tasks * batch, *observation.shape[2:])
+    unique = rows.index_select(0, (representative + offsets * batch).reshape(-1))
+    flat_inverse = (inverse + offsets * n_unique).reshape(-1)
+    if not th.equal(unique.index_select(0, flat_inverse), rows):  # two different rows shared a key
+        return None
+    return UniqueRows(unique.reshape(n_tasks, n_unique, *observation.shape[2:]), flat_inverse, n_tasks, batch)
 
 
 def vmapped_outputs(

@@ -15,6 +15,7 @@ from sb3_meta.common.functional import (
     ActionDistribution,
     Parameters,
     PolicyOutputs,
+    UniqueRows,
     inner_sgd_step,
     stack_for_tasks,
     task_batched_outputs,
@@ -30,6 +31,11 @@ from sb3_meta.maml.objective import (
     policy_gradient_surrogate,
 )
 from sb3_meta.maml.sampling import Rollout, StepHook, TaskSampler
+
+
+def _unique(batch: TaskBatch) -> UniqueRows | None:
+    """The batch's observations without per-task duplicates, where its rollout has them (computed once)."""
+    return batch.rollout.unique_observations() if batch.observations is batch.rollout.observations else None
 
 
 @dataclass
@@ -94,7 +100,7 @@ class MetaGradientMixin(MetaEnvMixin):
         exploration_weight: float = 0.0,
     ) -> tuple[Parameters, dict[str, th.Tensor]]:
         """θ_{k+1} = θ_k + α ∇_θk surrogate_inner(θ_k; D_k), for every task at once."""
-        outputs = task_batched_outputs(self._outputs, params, shared, batch.observations)
+        outputs = task_batched_outputs(self._outputs, params, shared, batch.observations, _unique(batch))
         log_probs = self._distribution.log_prob(outputs, batch.actions)
         surrogate = self._inner_surrogate(log_probs, batch, exploration_weight)
         lrs = self.inner_lrs if self.inner_lrs is not None else float(self.inner_lr)
@@ -130,7 +136,7 @@ class MetaGradientMixin(MetaEnvMixin):
     ) -> tuple[th.Tensor, dict[str, th.Tensor], th.Tensor]:
         """The MAML term (Eq. 4, left) as a per-task surrogate ``[n_tasks]``: the policy gradient at
         θ′ = U(θ, τ̄), differentiated through U; with the policy outputs and the clip fraction."""
-        outputs = task_batched_outputs(self._outputs, params, shared, post.observations)
+        outputs = task_batched_outputs(self._outputs, params, shared, post.observations, _unique(post))
         log_probs = self._distribution.log_prob(outputs, post.actions)
         surrogate, clip_fraction = policy_gradient_surrogate(log_probs, post, self.meta_algo, self.clip_range)
         return surrogate, outputs, clip_fraction

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch as th
@@ -20,8 +20,10 @@ from sb3_meta.common.functional import (
     Observation,
     Parameters,
     PolicyOutputs,
+    UniqueRows,
     shared_outputs,
     task_batched_outputs,
+    unique_rows,
 )
 
 StepHook = Callable[[dict[str, Any]], bool]
@@ -51,10 +53,19 @@ class Rollout:
     episode_successes: list[list[float]] = field(default_factory=list)
     #: the linear baseline's per-task weights fitted on this rollout, once computed
     baseline_weights: th.Tensor | None = None
+    #: :meth:`unique_observations`, once computed (``False``: not yet)
+    _unique: UniqueRows | None | bool = field(default=False, repr=False)
 
     @property
     def n_tasks(self) -> int:
         return self.log_probs.shape[0]
+
+    def unique_observations(self) -> UniqueRows | None:
+        """``observations`` without each task's duplicate rows (:func:`~sb3_meta.common.functional.unique_rows`),
+        computed once; ``None`` where that does not pay."""
+        if self._unique is False:
+            self._unique = unique_rows(self.observations)
+        return cast(UniqueRows | None, self._unique)
 
     def rows_to_tasks(self, per_step: th.Tensor) -> th.Tensor:
         """``[n_envs, steps_per_env]`` → ``[n_tasks, n_steps]``."""
