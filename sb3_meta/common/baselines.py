@@ -7,18 +7,19 @@ Nothing here is differentiable on purpose: advantages are constants for the poli
 
 from __future__ import annotations
 
+import numpy as np
 import torch as th
 
 
 def discounted_returns(rewards: th.Tensor, dones: th.Tensor, gamma: float) -> th.Tensor:
     """Discounted reward-to-go inside each episode; an episode cut by the batch end is not bootstrapped."""
-    returns = th.zeros_like(rewards)
-    running = th.zeros_like(rewards[:, 0])
-    not_done = 1.0 - dones.float()
-    for t in range(rewards.shape[1] - 1, -1, -1):
-        running = rewards[:, t] + gamma * not_done[:, t] * running
-        returns[:, t] = running
-    return returns
+    rewards_np, not_done = _time_major(rewards), 1.0 - _time_major(dones).astype(np.float32)
+    returns = np.zeros_like(rewards_np)
+    running = np.zeros_like(rewards_np[0])
+    for t in range(rewards_np.shape[0] - 1, -1, -1):
+        running = rewards_np[t] + gamma * not_done[t] * running
+        returns[t] = running
+    return _from_time_major(returns, rewards)
 
 
 def generalized_advantages(
@@ -34,16 +35,29 @@ def generalized_advantages(
     :param values: ``V(s_t)`` of the baseline (zeros for no baseline)
     :param last_values: ``[rows]``, ``V`` of the observation after the batch's last step (bootstrap)
     """
-    advantages = th.zeros_like(rewards)
-    running = th.zeros_like(last_values)
-    not_done = 1.0 - dones.float()
-    next_values = last_values
-    for t in range(rewards.shape[1] - 1, -1, -1):
-        delta = rewards[:, t] + gamma * not_done[:, t] * next_values - values[:, t]
-        running = delta + gamma * gae_lambda * not_done[:, t] * running
-        advantages[:, t] = running
-        next_values = values[:, t]
-    return advantages, advantages + values
+    rewards_np, values_np = _time_major(rewards), _time_major(values)
+    not_done = 1.0 - _time_major(dones).astype(np.float32)
+    advantages = np.zeros_like(rewards_np)
+    next_values = last_values.detach().cpu().numpy()
+    running = np.zeros_like(next_values)
+    for t in range(rewards_np.shape[0] - 1, -1, -1):
+        delta = rewards_np[t] + gamma * not_done[t] * next_values - values_np[t]
+        running = delta + gamma * gae_lambda * not_done[t] * running
+        advantages[t] = running
+        next_values = values_np[t]
+    advantages_tensor = _from_time_major(advantages, rewards)
+    return advantages_tensor, advantages_tensor + values
+
+
+# The two recursions above run over time in numpy, on time-major copies: a step's few float32 operations on
+# [rows] arrays cost ~1 µs there against ~5 µs as torch calls, with the same operations in the same order (the
+# same values; `tests/sb3_meta/test_baselines.py` checks them against the torch loops).
+def _time_major(per_step: th.Tensor) -> np.ndarray:
+    return np.ascontiguousarray(per_step.detach().cpu().numpy().T)
+
+
+def _from_time_major(per_step: np.ndarray, like: th.Tensor) -> th.Tensor:
+    return th.from_numpy(np.ascontiguousarray(per_step.T)).to(like.device)
 
 
 def normalize_per_task(advantages: th.Tensor) -> th.Tensor:
@@ -85,8 +99,10 @@ class LinearFeatureBaseline:
     def fit(self, features: th.Tensor, returns: th.Tensor) -> th.Tensor:
         """Ridge weights ``[n_tasks, n_features]`` (float64) from ``[n_tasks, batch, n_features]`` features and
         ``[n_tasks, batch]`` returns; the normal equations are formed in float32 and solved in float64."""
-        gram = (features.transpose(1, 2) @ features).double()
-        target = (features.transpose(1, 2) @ returns.float().unsqueeze(-1)).double()
+        # one product gives the normal matrix and the right-hand side: [F, R]^T [F, R] = [[F^T F, F^T R], ...]
+        augmented = th.cat([features.float(), returns.float().unsqueeze(-1)], dim=-1)
+        products = (augmented.transpose(1, 2) @ augmented).double()
+        gram, target = products[:, :-1, :-1], products[:, :-1, -1:]
         eye = th.eye(gram.shape[-1], dtype=gram.dtype, device=gram.device)
         scale = gram.diagonal(dim1=1, dim2=2).mean(dim=1).clamp(min=1.0).reshape(-1, 1, 1)
         reg = self.reg_coeff

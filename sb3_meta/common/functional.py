@@ -428,7 +428,10 @@ class ActionDistribution:
         if deterministic:
             picks = flat.argmax(-1, keepdim=True)
         else:
-            picks = th.multinomial(th.softmax(flat, dim=-1), 1, generator=generator)
+            # th.multinomial(probs, 1)'s own algorithm (ATen's one-sample path: q ~ Exp(1), argmax probs / q)
+            # without its validity checks, which cost as much as the draw: the same picks from the same generator
+            probs = th.softmax(flat, dim=-1)
+            picks = (probs / th.empty_like(probs).exponential_(1, generator=generator)).argmax(-1, keepdim=True)
         log_prob = th.log_softmax(flat, dim=-1).gather(-1, picks)
         return picks.reshape(logits.shape[:-1]), log_prob.reshape(logits.shape[:-1])
 

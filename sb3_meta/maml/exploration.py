@@ -119,7 +119,8 @@ def signal_to_noise(contributions: th.Tensor) -> float:
     if n < 2:
         return float("nan")
     mean = contributions.mean(dim=0)
-    noise = contributions.var(dim=0, unbiased=True).sum() / n
+    # tr Σ̂ as one sum of squares (a column-wise var over [n, d] is ~8x slower at d ≈ 16k, n = 32)
+    noise = (contributions - mean).pow(2).sum() / ((n - 1) * n)
     if not noise > 0:
         return float("nan")
     signal = th.clamp(mean.pow(2).sum() - noise, min=0.0)

@@ -124,16 +124,19 @@ class AdvantageEstimator:
             values, last_values = rollout.values, rollout.last_values
         elif self.baseline == "linear":
             sources = [rollout] if fit_on is None else fit_on
+            features = self._linear_features(rollout)
             if len(sources) == 1 and sources[0].baseline_weights is not None:
                 weights = sources[0].baseline_weights
             else:
+                parts = [features if source is rollout else self._linear_features(source) for source in sources]
+                targets = [self._linear_targets(source) for source in sources]
                 weights = self.linear.fit(
-                    th.cat([self._linear_features(source) for source in sources], dim=1),
-                    th.cat([self._linear_targets(source) for source in sources], dim=1),
+                    parts[0] if len(parts) == 1 else th.cat(parts, dim=1),
+                    targets[0] if len(targets) == 1 else th.cat(targets, dim=1),
                 )
             if fit_on is None:
                 rollout.baseline_weights = weights
-            values = self.linear.predict(self._linear_features(rollout), weights).reshape(rows)
+            values = self.linear.predict(features, weights).reshape(rows)
             last_values = th.zeros_like(values[:, 0])  # a batch end is a cut, not bootstrapped
         else:
             values = th.zeros(rows, device=rollout.rewards.device)

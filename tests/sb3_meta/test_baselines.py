@@ -1,11 +1,13 @@
-"""The per-task linear baseline: exact ridge weights, and robust to torch thread-count changes."""
+"""The per-task linear baseline: exact ridge weights, and robust to torch thread-count changes; the return and
+GAE recursions equal their plain torch loops."""
 
 import subprocess
 import sys
 
+import pytest
 import torch as th
 
-from sb3_meta.common.baselines import LinearFeatureBaseline
+from sb3_meta.common.baselines import LinearFeatureBaseline, discounted_returns, generalized_advantages
 
 
 def test_fit_matches_a_direct_ridge_solve_and_predicts_linear_targets():
@@ -24,7 +26,9 @@ def test_fit_survives_a_thread_count_change():
     # in a fresh process so that the toggle cannot touch the rest of the session.
     code = """
 import torch as th
-from sb3_meta.common.baselines import LinearFeatureBaseline
+import pytest
+
+from sb3_meta.common.baselines import LinearFeatureBaseline, discounted_returns, generalized_advantages
 th.set_num_threads(1)
 th.set_num_threads(2)
 features = th.randn(32, 300, 187, generator=th.Generator().manual_seed(1))
@@ -40,3 +44,37 @@ def test_degenerate_features_fall_back_to_regularised_weights():
     features = th.zeros(2, 10, 4)
     weights = LinearFeatureBaseline().fit(features, th.ones(2, 10))
     assert th.equal(weights, th.zeros(2, 4, dtype=th.float64))
+
+
+def torch_discounted_returns(rewards: th.Tensor, dones: th.Tensor, gamma: float) -> th.Tensor:
+    returns, running, not_done = th.zeros_like(rewards), th.zeros_like(rewards[:, 0]), 1.0 - dones.float()
+    for t in range(rewards.shape[1] - 1, -1, -1):
+        running = rewards[:, t] + gamma * not_done[:, t] * running
+        returns[:, t] = running
+    return returns
+
+
+def torch_gae(rewards, values, dones, last_values, gamma, gae_lambda):  # type: ignore[no-untyped-def]
+    advantages, running, not_done = th.zeros_like(rewards), th.zeros_like(last_values), 1.0 - dones.float()
+    next_values = last_values
+    for t in range(rewards.shape[1] - 1, -1, -1):
+        delta = rewards[:, t] + gamma * not_done[:, t] * next_values - values[:, t]
+        running = delta + gamma * gae_lambda * not_done[:, t] * running
+        advantages[:, t] = running
+        next_values = values[:, t]
+    return advantages, advantages + values
+
+
+@pytest.mark.parametrize(("gamma", "gae_lambda"), [(0.99, 0.997), (0.9, 0.5), (1.0, 1.0)])
+def test_recursions_equal_the_torch_loops_exactly(gamma: float, gae_lambda: float) -> None:
+    generator = th.Generator().manual_seed(3)
+    rewards = th.randn(12, 37, generator=generator)
+    values = th.randn(12, 37, generator=generator)
+    dones = th.rand(12, 37, generator=generator) < 0.15
+    last_values = th.randn(12, generator=generator)
+    returns = discounted_returns(rewards, dones, gamma)
+    assert returns.dtype == th.float32 and th.equal(returns, torch_discounted_returns(rewards, dones, gamma))
+    advantages, targets = generalized_advantages(rewards, values, dones, last_values, gamma, gae_lambda)
+    expected_advantages, expected_targets = torch_gae(rewards, values, dones, last_values, gamma, gae_lambda)
+    assert th.equal(advantages, expected_advantages) and th.equal(targets, expected_targets)
+    assert not th.equal(advantages, rewards - values)  # the recursion did something

@@ -97,6 +97,16 @@ def test_signal_to_noise() -> None:
     assert th.isnan(th.tensor(signal_to_noise(noise[:1])))
 
 
+def test_signal_to_noise_equals_its_formula_with_the_column_variances() -> None:
+    contributions = th.randn(32, 5000, generator=th.Generator().manual_seed(1)) * 0.3 + 0.01
+    n = contributions.shape[0]
+    noise = contributions.var(dim=0, unbiased=True).sum() / n
+    signal = th.clamp(contributions.mean(dim=0).pow(2).sum() - noise, min=0.0)
+    expected = float(th.sqrt(signal / noise))
+    assert expected > 0.1
+    assert signal_to_noise(contributions) == pytest.approx(expected, rel=1e-5)
+
+
 @pytest.mark.parametrize("estimator", ["score", "dice", "lvc"])
 def test_logged_ratio_is_the_norm_of_the_term_over_the_maml_term(estimator: str) -> None:
     model = EMAML(

@@ -177,3 +177,16 @@ def test_sample_with_log_prob_equals_sample_then_log_prob(action_space: spaces.S
     assert th.equal(actions, expected)
     assert th.equal(log_prob, distribution.log_prob(outputs, expected))
     assert deterministic or len({tuple(row) for row in actions.reshape(64, -1).tolist()}) > 1  # draws vary
+
+
+def test_discrete_draws_equal_torch_multinomial_for_the_same_generator() -> None:
+    """The sampling loop's draw replicates ``th.multinomial(probs, 1)``: same picks, same generator state after."""
+    distribution = ActionDistribution(spaces.Discrete(5))
+    ours, reference = th.Generator().manual_seed(7), th.Generator().manual_seed(7)
+    logits_source = th.Generator().manual_seed(8)
+    for _ in range(50):
+        logits = 3 * th.randn(256, 5, generator=logits_source)
+        actions, _ = distribution.sample_with_log_prob({"action": logits}, ours)
+        expected = th.multinomial(th.softmax(logits, dim=-1), 1, generator=reference).squeeze(-1)
+        assert th.equal(actions, expected)
+    assert th.equal(ours.get_state(), reference.get_state())
