@@ -4,9 +4,9 @@
 """
 
 from sb3_meta.experiments.budgets import ALGORITHMS, BUDGETS, PAPER_ENVS, TEST_TASK_SEED, Budget
-from sb3_meta.experiments.experiment import ExperimentResult, run_experiment
+from sb3_meta.experiments.experiment import ExperimentResult, experiment_runs, report_experiment, run_experiment
 from sb3_meta.experiments.protocol import Run, evaluation_row, held_out_tasks, random_agent
-from sb3_meta.experiments.results import ExperimentFileError
+from sb3_meta.experiments.results import ExperimentFileError, ExperimentSettingsError
 
 __all__ = [
     "ALGORITHMS",
@@ -16,9 +16,12 @@ __all__ = [
     "Budget",
     "ExperimentFileError",
     "ExperimentResult",
+    "ExperimentSettingsError",
     "Run",
     "evaluation_row",
+    "experiment_runs",
     "held_out_tasks",
     "random_agent",
+    "report_experiment",
     "run_experiment",
 ]

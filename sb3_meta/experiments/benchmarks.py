@@ -11,20 +11,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from sb3_meta.experiments.budgets import ALGORITHMS, Budget
-from sb3_meta.experiments.experiment import (
-    ExperimentResult,
-    other_runs,
-    random_agent_rows,
-    run_experiment,
-    write_reports,
-)
+from sb3_meta.experiments.budgets import ALGORITHMS
+from sb3_meta.experiments.experiment import ExperimentResult, report_experiment, run_experiment
 from sb3_meta.experiments.paper import parse_overrides, print_result
-from sb3_meta.experiments.protocol import Run
 from sb3_meta.experiments.results import ExperimentFileError
 from sb3_meta.experiments.suites import SUITES, Suite
 
@@ -63,31 +56,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _report(
-    budget: Budget,
-    out: Path,
-    envs: Sequence[str],
-    algos: Sequence[str],
-    seeds: Sequence[int] | None,
-    overrides: dict[str, Any],
-    held_out_kwargs: Mapping[str, Any],
-) -> ExperimentResult:
-    """``--report-only``: the reports of ``run_experiment`` from the runs' files, without training."""
-    if not out.is_dir():
-        raise ExperimentFileError(f"{out} does not exist: --report-only reads the runs of an earlier --out")
-    runs = [
-        Run(env, env, algo, seed, budget, out, overrides, held_out_kwargs)
-        for env in envs
-        for algo in algos
-        for seed in (budget.seeds if seeds is None else seeds)
-    ]
-    for run in runs:
-        run.check()  # a run made with other settings stops the report with its message
-    random = random_agent_rows({run.env_name: run.held_out_env for run in runs}, budget, out)
-    others = other_runs(out, budget, runs, overrides, held_out_kwargs=held_out_kwargs)
-    return write_reports(runs + others, random, budget, out)
-
-
 def main(argv: Sequence[str] | None = None) -> ExperimentResult:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -112,20 +80,23 @@ def main(argv: Sequence[str] | None = None) -> ExperimentResult:
         parser.error(f"suite {args.suite} needs the {suite.extra!r} package: {missing}")
     budget = suite.budgets[args.budget]
     try:
+        common: dict[str, Any] = {
+            "envs": {env: env for env in envs},
+            "algos": algos,
+            "seeds": args.seeds,
+            "overrides": overrides,
+            "held_out_kwargs": suite.held_out_kwargs,
+        }
         if args.report_only:
-            result = _report(budget, args.out, envs, algos, args.seeds, overrides, suite.held_out_kwargs)
+            result = report_experiment(budget, args.out, **common)
         else:
             result = run_experiment(
                 budget,
                 args.out,
-                envs={env: env for env in envs},
-                algos=algos,
-                seeds=args.seeds,
                 workers=args.workers,
                 max_evaluations=args.max_evaluations,
                 threads=args.threads or None,
-                overrides=overrides,
-                held_out_kwargs=suite.held_out_kwargs,
+                **common,
             )
     except ExperimentFileError as error:
         print(f"error: {error}", file=sys.stderr)

@@ -126,16 +126,8 @@ def run_experiment(
         itself; a suite's :attr:`~sb3_meta.experiments.suites.Suite.held_out_kwargs`, e.g. Meta-World's test split)
     """
     out.mkdir(parents=True, exist_ok=True)
-    seeds = list(budget.seeds if seeds is None else seeds)
-    runs = [
-        Run(env, name, algo, seed, budget, out, overrides, held_out_kwargs)
-        for name, env in envs.items()
-        for algo in algos
-        for seed in seeds
-    ]
-    for run in runs:  # settings an algorithm refuses stop everything before any work
-        run.check_settings()
-    finished = [run.check() for run in runs]  # so does a foreign or damaged folder
+    runs = experiment_runs(budget, out, envs, algos, seeds, overrides, held_out_kwargs)
+    finished = [run.check() for run in runs]  # a foreign or damaged folder stops everything before any work
     random = random_agent_rows({run.env_name: run.held_out_env for run in runs}, budget, out, log)
     todo = [run for run, done in zip(runs, finished, strict=True) if not done]
     # The RL² family is the slower one: start it first so that parallel workers end together.
@@ -158,6 +150,53 @@ def run_experiment(
         _set_threads(threads)
         for run in todo:
             run.execute(max_evaluations=max_evaluations, log=log)
+    runs = runs + other_runs(out, budget, runs, overrides, log, held_out_kwargs)
+    return write_reports(runs, random, budget, out, estimate_full_scale)
+
+
+def experiment_runs(
+    budget: Budget,
+    out: Path,
+    envs: Mapping[str, EnvSpec],
+    algos: Sequence[str],
+    seeds: Sequence[int] | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    held_out_kwargs: Mapping[str, Any] | None = None,
+) -> list[Run]:
+    """Every (env, algorithm, seed) run of an experiment (arguments as :func:`run_experiment`'s), each one's
+    settings checked by its algorithm: one it refuses raises
+    :class:`~sb3_meta.experiments.results.ExperimentSettingsError` before any run starts."""
+    runs = [
+        Run(env, name, algo, seed, budget, out, overrides, held_out_kwargs)
+        for name, env in envs.items()
+        for algo in algos
+        for seed in (budget.seeds if seeds is None else seeds)
+    ]
+    for run in runs:
+        run.check_settings()
+    return runs
+
+
+def report_experiment(
+    budget: Budget,
+    out: Path,
+    envs: Mapping[str, EnvSpec],
+    algos: Sequence[str],
+    seeds: Sequence[int] | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    held_out_kwargs: Mapping[str, Any] | None = None,
+    estimate_full_scale: bool = False,
+    log: Log = print,
+) -> ExperimentResult:
+    """The reports of :func:`run_experiment` (``evaluations.csv``, the figures, ``summary.md``) from the runs'
+    files as they stand, training nothing (``--report-only``). It takes no lock, so it is safe while the same
+    runs train in another process: every file it reads is replaced atomically by their writers."""
+    if not out.is_dir():
+        raise ExperimentFileError(f"{out} does not exist: --report-only reads the runs of an earlier --out")
+    runs = experiment_runs(budget, out, envs, algos, seeds, overrides, held_out_kwargs)
+    for run in runs:
+        run.check()  # a run made with other settings stops the report with its message
+    random = random_agent_rows({run.env_name: run.held_out_env for run in runs}, budget, out, log)
     runs = runs + other_runs(out, budget, runs, overrides, log, held_out_kwargs)
     return write_reports(runs, random, budget, out, estimate_full_scale)
 

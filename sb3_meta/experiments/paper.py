@@ -19,7 +19,7 @@ from typing import Any
 import yaml
 
 from sb3_meta.experiments.budgets import ALGORITHMS, BUDGETS, PAPER_ALGORITHMS, PAPER_ENVS
-from sb3_meta.experiments.experiment import ExperimentResult, run_experiment
+from sb3_meta.experiments.experiment import ExperimentResult, report_experiment, run_experiment
 from sb3_meta.experiments.hyperparameters import DEFAULT_RANGES
 from sb3_meta.experiments.results import ExperimentFileError
 
@@ -51,6 +51,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         help="stop each run after this many new evaluations (re-run the command to continue)",
+    )
+    parser.add_argument(
+        "--report-only",
+        action="store_true",
+        help="train nothing: write evaluations.csv, the figures and summary.md from the runs' files as they stand "
+        "(safe while the runs of the same --out train in another process)",
     )
     sampling = parser.add_argument_group(
         "the paper's repetitions (Appendix C): hyperparameters sampled per repetition, in Optuna studies"
@@ -145,6 +151,8 @@ def main(argv: Sequence[str] | None = None) -> ExperimentResult:
         parser.error("--seeds: with --sample-hyperparameters, repetition k has seed k: use --repetitions")
     if args.hyperparams and args.sample_hyperparameters is not None:
         parser.error("--hyperparams: with --sample-hyperparameters, put the values in the ranges file")
+    if args.report_only and args.sample_hyperparameters is not None:
+        parser.error("--report-only: the repetitions' reports are written by every run of --sample-hyperparameters")
     try:
         overrides = parse_overrides(args.hyperparams, args.algos)
     except ValueError as error:
@@ -155,18 +163,24 @@ def main(argv: Sequence[str] | None = None) -> ExperimentResult:
         if args.sample_hyperparameters is not None:
             result = _run_sampled(parser, args)
         else:
-            result = run_experiment(
-                BUDGETS[args.budget],
-                args.out,
-                envs={env: env for env in args.envs},
-                algos=args.algos,
-                seeds=args.seeds,
-                workers=args.workers,
-                max_evaluations=args.max_evaluations,
-                threads=args.threads or None,
-                estimate_full_scale=args.budget != "tiny",
-                overrides=overrides,
-            )
+            common: dict[str, Any] = {
+                "envs": {env: env for env in args.envs},
+                "algos": args.algos,
+                "seeds": args.seeds,
+                "overrides": overrides,
+                "estimate_full_scale": args.budget != "tiny",
+            }
+            if args.report_only:
+                result = report_experiment(BUDGETS[args.budget], args.out, **common)
+            else:
+                result = run_experiment(
+                    BUDGETS[args.budget],
+                    args.out,
+                    workers=args.workers,
+                    max_evaluations=args.max_evaluations,
+                    threads=args.threads or None,
+                    **common,
+                )
     except ExperimentFileError as error:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -110,6 +110,13 @@ def test_tiny_budget_writes_every_csv_and_png(tmp_path: Path, capsys: pytest.Cap
     main(["--budget", "tiny", "--out", str(tmp_path)])
     assert "8 runs, 8 already finished" in capsys.readouterr().out
     assert read_rows(tmp_path / "evaluations.csv", EVALUATION_COLUMNS) == rows
+    # --report-only rewrites the same reports from the files, also while another process holds the folder
+    from sb3_meta.experiments.lock import experiment_lock
+
+    (tmp_path / "evaluations.csv").unlink()
+    with experiment_lock(tmp_path):
+        report = main(["--budget", "tiny", "--out", str(tmp_path), "--report-only"])
+    assert report.rows == rows == read_rows(tmp_path / "evaluations.csv", EVALUATION_COLUMNS)
 
 
 def test_interrupted_run_resumes_without_duplicates(tmp_path: Path) -> None:
