@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from sb3_meta.experiments.budgets import ALGORITHMS
-from sb3_meta.experiments.experiment import ExperimentResult, report_experiment, run_experiment
+from sb3_meta.experiments.experiment import ExperimentResult, experiment_runs, report_experiment, run_experiment
 from sb3_meta.experiments.paper import parse_overrides, print_result
 from sb3_meta.experiments.results import ExperimentFileError
 from sb3_meta.experiments.suites import SUITES, Suite
@@ -88,7 +88,7 @@ def main(argv: Sequence[str] | None = None) -> ExperimentResult:
             "held_out_kwargs": suite.held_out_kwargs,
         }
         if args.report_only:
-            result = report_experiment(budget, args.out, **common)
+            result = report_experiment(experiment_runs(budget, args.out, **common))
         else:
             result = run_experiment(
                 budget,

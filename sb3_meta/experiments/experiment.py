@@ -177,27 +177,18 @@ def experiment_runs(
     return runs
 
 
-def report_experiment(
-    budget: Budget,
-    out: Path,
-    envs: Mapping[str, EnvSpec],
-    algos: Sequence[str],
-    seeds: Sequence[int] | None = None,
-    overrides: Mapping[str, Any] | None = None,
-    held_out_kwargs: Mapping[str, Any] | None = None,
-    estimate_full_scale: bool = False,
-    log: Log = print,
-) -> ExperimentResult:
-    """The reports of :func:`run_experiment` (``evaluations.csv``, the figures, ``summary.md``) from the runs'
-    files as they stand, training nothing (``--report-only``). It takes no lock, so it is safe while the same
-    runs train in another process: every file it reads is replaced atomically by their writers."""
+def report_experiment(runs: Sequence[Run], estimate_full_scale: bool = False, log: Log = print) -> ExperimentResult:
+    """The reports of :func:`run_experiment` (``evaluations.csv``, the figures, ``summary.md``) for the runs of
+    one experiment (:func:`experiment_runs`) from their files as they stand, training nothing (``--report-only``).
+    It takes no lock, so it is safe while the same runs train in another process: every file it reads is replaced
+    atomically by their writers."""
+    out, budget = runs[0].out, runs[0].budget
     if not out.is_dir():
         raise ExperimentFileError(f"{out} does not exist: --report-only reads the runs of an earlier --out")
-    runs = experiment_runs(budget, out, envs, algos, seeds, overrides, held_out_kwargs)
     for run in runs:
         run.check()  # a run made with other settings stops the report with its message
     random = random_agent_rows({run.env_name: run.held_out_env for run in runs}, budget, out, log)
-    runs = runs + other_runs(out, budget, runs, overrides, log, held_out_kwargs)
+    runs = [*runs, *other_runs(out, budget, runs, runs[0].overrides, log, runs[0].held_out_kwargs)]
     return write_reports(runs, random, budget, out, estimate_full_scale)
 
 

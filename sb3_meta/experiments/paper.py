@@ -19,7 +19,7 @@ from typing import Any
 import yaml
 
 from sb3_meta.experiments.budgets import ALGORITHMS, BUDGETS, PAPER_ALGORITHMS, PAPER_ENVS
-from sb3_meta.experiments.experiment import ExperimentResult, report_experiment, run_experiment
+from sb3_meta.experiments.experiment import ExperimentResult, experiment_runs, report_experiment, run_experiment
 from sb3_meta.experiments.hyperparameters import DEFAULT_RANGES
 from sb3_meta.experiments.results import ExperimentFileError
 
@@ -168,10 +168,11 @@ def main(argv: Sequence[str] | None = None) -> ExperimentResult:
                 "algos": args.algos,
                 "seeds": args.seeds,
                 "overrides": overrides,
-                "estimate_full_scale": args.budget != "tiny",
             }
+            estimate = args.budget != "tiny"
             if args.report_only:
-                result = report_experiment(BUDGETS[args.budget], args.out, **common)
+                runs = experiment_runs(BUDGETS[args.budget], args.out, **common)
+                result = report_experiment(runs, estimate_full_scale=estimate)
             else:
                 result = run_experiment(
                     BUDGETS[args.budget],
@@ -179,6 +180,7 @@ def main(argv: Sequence[str] | None = None) -> ExperimentResult:
                     workers=args.workers,
                     max_evaluations=args.max_evaluations,
                     threads=args.threads or None,
+                    estimate_full_scale=estimate,
                     **common,
                 )
     except ExperimentFileError as error:

@@ -160,7 +160,8 @@ class Run:
             raise ValueError(f"unknown algorithm {algo!r}: choose among {', '.join(ALGORITHMS)}")
         self.env, self.env_name, self.algo, self.seed, self.budget = env, env_name, algo, seed, budget
         self.held_out_env = held_out_env(env, held_out_kwargs)
-        self.hyperparameters = {**budget.hyperparameters(algo), **(overrides or {})}
+        self.out, self.overrides, self.held_out_kwargs = out, dict(overrides or {}), dict(held_out_kwargs or {})
+        self.hyperparameters = {**budget.hyperparameters(algo), **self.overrides}
         self.folder = run_folder(out, env_name, algo, seed)
         self.state_path = self.folder / "run.json"
         self.csv_path = self.folder / "evaluations.csv"
