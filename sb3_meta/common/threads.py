@@ -4,7 +4,10 @@ The policies of this package are small (tens of thousands of parameters, batches
 operation finishes in microseconds, and splitting it across threads costs more than it saves, by several times
 on a busy machine. ``learn()``, ``adapt()``, ``estimate_meta_gradient()`` and ``evaluate_meta_policy()``
 therefore run with :func:`training_thread_count` threads and then put back the count they found, also when
-they raise. An algorithm's ``n_threads`` argument overrides the choice; ``n_threads=torch.get_num_threads()``
+they raise. Building the networks (``_setup_model``, in the constructor and in ``load``) runs with one thread
+too, whatever the policy's size: the weight initialisation's QR decompositions (SB3's orthogonal init) took
+0.25-0.33 s each with 2 threads on a busy 2-core machine against 0.3 ms with one, about 2 s per model.
+An algorithm's ``n_threads`` argument overrides the choice; ``n_threads=torch.get_num_threads()``
 leaves torch's setting untouched (no ``torch.set_num_threads`` call at all).
 
 torch 2.13 (CPU build, oneMKL): after any ``torch.set_num_threads(n)`` with ``n > 1`` in a process, batched
@@ -66,14 +69,17 @@ def torch_threads(n_threads: int | None) -> Iterator[None]:
 
 def with_training_threads(method: Method) -> Method:
     """Decorate a method of an algorithm (``self.policy``, ``self.device``, ``self.n_threads``) to run under
-    :func:`torch_threads` with the algorithm's :func:`training_thread_count`. Nested calls change nothing."""
+    :func:`torch_threads` with the algorithm's :func:`training_thread_count`; before the policy exists (the
+    networks being built), with ``n_threads`` or one thread. Nested calls change nothing."""
 
     @functools.wraps(method)
     def wrapper(self: Any, *args: Any, **kwargs: Any) -> Any:
         policy = getattr(self, "policy", None)
-        if policy is None:  # not set up yet: nothing to size the threads by
-            return method(self, *args, **kwargs)
-        count = training_thread_count(policy, self.device, getattr(self, "n_threads", None))
+        n_threads = getattr(self, "n_threads", None)
+        if policy is None:  # building the networks: small QR decompositions, fastest on one thread
+            count: int | None = 1 if n_threads is None else n_threads
+        else:
+            count = training_thread_count(policy, self.device, n_threads)
         with torch_threads(count):
             return method(self, *args, **kwargs)
 

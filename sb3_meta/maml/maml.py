@@ -26,7 +26,7 @@ from sb3_meta.common.functional import (
     adapted_parameter_names,
 )
 from sb3_meta.common.held_out import HELD_OUT_TASK_SEED
-from sb3_meta.common.threads import check_thread_count
+from sb3_meta.common.threads import check_thread_count, with_training_threads
 from sb3_meta.common.timing import SectionTimer
 from sb3_meta.common.validation import Check, check_hyperparameters
 from sb3_meta.maml.hyperparameters import (
@@ -262,6 +262,7 @@ class MAML(MetaTraining):
         if self.exploration_weight != 0 and not self._allows_exploration:
             raise ValueError("MAML has no exploration term: use EMAML(exploration_weight=...) for λ != 0")
 
+    @with_training_threads
     def _setup_model(self) -> None:
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)

@@ -248,6 +248,7 @@ class RL2(CheckpointMixin, RecurrentPPO):
         venv = BaseAlgorithm._wrap_env(env, verbose, monitor_wrapper)
         return venv if is_monitored(venv) else VecMonitor(venv)
 
+    @with_training_threads
     def _setup_model(self) -> None:
         self._check_trial_hyperparameters()
         if self.env is not None:

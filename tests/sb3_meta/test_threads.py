@@ -122,3 +122,25 @@ def test_learn_uses_one_thread_and_restores_the_callers_count() -> None:
     assert "fit after restore True" in lines
     assert "override [2] 3" in lines
     assert "erl2 [1] 3" in lines
+
+
+@pytest.mark.parametrize("n_threads, expected", [(None, 1), (2, 2)])
+def test_building_the_networks_runs_with_one_thread_unless_overridden(
+    monkeypatch: pytest.MonkeyPatch, n_threads: int | None, expected: int
+) -> None:
+    """The weight initialisation's QR decompositions ran about 1000x slower with 2 threads on a busy machine: the
+    constructor and ``load`` build the networks with one thread (or ``n_threads``), then restore the caller's."""
+    threads = FakeThreads(monkeypatch, 4)
+    seen: list[int] = []
+    orthogonal = nn.init.orthogonal_
+
+    def recording(tensor: th.Tensor, *args: Any, **kwargs: Any) -> th.Tensor:
+        seen.append(th.get_num_threads())
+        return orthogonal(tensor, *args, **kwargs)
+
+    monkeypatch.setattr(nn.init, "orthogonal_", recording)
+    MAML("MlpPolicy", TwoArmedBanditEnv, n_tasks=2, n_steps_per_task=4, envs_per_task=1, n_threads=n_threads)
+    kwargs = {"n_envs": 1, "n_steps": 8, "batch_size": 8, "policy_kwargs": {"lstm_hidden_size": 8}}
+    RL2("MlpLstmPolicy", "KrazyWorld-v0", n_threads=n_threads, **kwargs)
+    assert len(seen) >= 8 and set(seen) == {expected}  # both families' layers, every one under the setting
+    assert threads.count == 4 and threads.calls[-1] == 4
