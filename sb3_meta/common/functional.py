@@ -149,12 +149,21 @@ _PROJECTIONS: dict[tuple[int, str], th.Tensor] = {}
 
 
 def _projection(size: int, device: th.device) -> th.Tensor:
-    """A fixed random float64 vector: row keys for sorting (any vector works, equal rows are checked)."""
+    """Two fixed random float32 directions ``[2, size]``: row keys for sorting (any directions work: rows are
+    compared with their group's representative afterwards)."""
     key = (size, str(device))
     if key not in _PROJECTIONS:
         generator = th.Generator().manual_seed(size)
-        _PROJECTIONS[key] = th.randn(size, dtype=th.float64, generator=generator).to(device)
+        _PROJECTIONS[key] = th.randn(2, size, generator=generator).to(device)
     return _PROJECTIONS[key]
+
+
+def _row_keys(flat: th.Tensor) -> th.Tensor:
+    """``[n_tasks, batch, d]`` → ``[n_tasks, batch]`` int64 keys: the bits of two float32 projections side by
+    side, equal for equal rows (two different rows share a key with probability ~1e-14)."""
+    projected = nn.functional.linear(flat.float(), _projection(flat.shape[-1], flat.device)).contiguous()
+    bits = projected.view(th.int32).to(th.int64)
+    return (bits[..., 0] << 32) | (bits[..., 1] & 0xFFFFFFFF)
 
 
 def unique_rows(observation: Observation) -> UniqueRows | None:
@@ -172,8 +181,7 @@ def unique_rows(observation: Observation) -> UniqueRows | None:
     flat = observation.reshape(n_tasks, batch, -1)
     if batch < 2 or flat.shape[-1] > UNIQUE_ROWS_MAX_ENTRIES:
         return None
-    keys = flat.double() @ _projection(flat.shape[-1], flat.device)
-    sorted_keys, order = th.sort(keys, dim=1)
+    sorted_keys, order = th.sort(_row_keys(flat), dim=1)
     first_of_group = th.ones_like(order, dtype=th.bool)
     first_of_group[:, 1:] = sorted_keys[:, 1:] != sorted_keys[:, :-1]
     group = th.cumsum(first_of_group, dim=1) - 1  # of each entry, in sorted order

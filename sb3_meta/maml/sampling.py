@@ -6,6 +6,7 @@ its tasks; sub-envs auto-reset inside the batch as SB3 ``VecEnv``s do.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, cast
@@ -205,13 +206,21 @@ class TaskSampler:
             if "success" in infos[0]:  # envs that report success do so at every step (Meta-World)
                 flags = np.array([float(bool(info.get("success", False))) for info in infos])
                 succeeded = np.fmax(succeeded, flags)
-            for j in np.flatnonzero(dones):
-                episode_returns[j // self.envs_per_task].append(float(running_return[j]))
-                if "episode_stats" in infos[j]:
-                    episode_stats[j // self.envs_per_task].append(infos[j]["episode_stats"])
-                if not np.isnan(succeeded[j]):
-                    episode_successes[j // self.envs_per_task].append(float(succeeded[j]))
-                running_return[j], episode_time[j], succeeded[j] = 0.0, 0, np.nan
+            ended = np.flatnonzero(dones)
+            if len(ended):  # per finished episode: Python lists of plain floats, one array read each
+                for j, task, episode_return, success in zip(
+                    ended.tolist(),
+                    (ended // self.envs_per_task).tolist(),
+                    running_return[ended].tolist(),
+                    succeeded[ended].tolist(),
+                    strict=True,
+                ):
+                    episode_returns[task].append(episode_return)
+                    if "episode_stats" in infos[j]:
+                        episode_stats[task].append(infos[j]["episode_stats"])
+                    if not math.isnan(success):
+                        episode_successes[task].append(success)
+                running_return[ended], episode_time[ended], succeeded[ended] = 0.0, 0, np.nan
             if on_step is not None and not on_step(locals()):
                 return None
             obs_tensor = _to_tensor(new_obs, self.device)

@@ -190,3 +190,31 @@ def test_discrete_draws_equal_torch_multinomial_for_the_same_generator() -> None
         expected = th.multinomial(th.softmax(logits, dim=-1), 1, generator=reference).squeeze(-1)
         assert th.equal(actions, expected)
     assert th.equal(ours.get_state(), reference.get_state())
+
+
+def test_rollout_episode_returns_equal_a_recomputation_from_its_rewards() -> None:
+    """The sampling loop's episode bookkeeping: each task's returns, in the order the episodes ended, are the sums
+    of its sub-envs' rewards between episode ends; a task without an ended episode counts its running mean."""
+    from sb3_meta import EMAML
+
+    model = EMAML("MlpPolicy", "KrazyWorld-v0", n_tasks=3, n_steps_per_task=60, eval_freq=0, seed=4)
+    tasks = model._sample_training_tasks()
+    shared = {name: p.detach() for name, p in model._theta()[1].items()}
+    rollout = model._sampler.collect(model._require_env(), tasks, None, shared, model._generator)
+    assert rollout is not None
+    rewards, dones = rollout.rewards.double().numpy(), rollout.dones.numpy()
+    per_env = model.envs_per_task
+    expected: list[list[float]] = [[] for _ in tasks]
+    running = np.zeros(rewards.shape[0])
+    for step in range(rewards.shape[1]):
+        running += rewards[:, step]
+        for j in np.flatnonzero(dones[:, step]):
+            expected[j // per_env].append(running[j])
+            running[j] = 0.0
+    n_ended = sum(len(returns) for returns in expected)
+    assert n_ended > len(tasks)  # episodes did end
+    for task, returns in enumerate(expected):
+        if not returns:
+            returns.append(running[task * per_env : (task + 1) * per_env].mean())
+        assert rollout.episode_returns[task] == pytest.approx(returns, abs=1e-6)
+    assert sum(len(stats) for stats in rollout.episode_stats) == n_ended  # Krazy World reports each episode's stats

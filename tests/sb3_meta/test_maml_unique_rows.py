@@ -58,7 +58,7 @@ def test_unique_rows_gives_up_where_it_does_not_pay_or_keys_collide(monkeypatch:
     big = th.zeros(N_TASKS, BATCH, functional.UNIQUE_ROWS_MAX_ENTRIES + 1)
     assert unique_rows(big) is None
     # a projection that maps every row to the same key: the check of each row against its group refuses it
-    monkeypatch.setattr(functional, "_projection", lambda size, device: th.zeros(size, dtype=th.float64))
+    monkeypatch.setattr(functional, "_projection", lambda size, device: th.zeros(2, size))
     assert unique_rows(repeated_observations(generator)) is None
     assert unique_rows(th.ones(N_TASKS, BATCH, 3)) is not None  # really equal rows are still grouped
 
