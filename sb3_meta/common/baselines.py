@@ -86,23 +86,36 @@ class LinearFeatureBaseline:
         self.max_obs_features = max_obs_features
         self.max_squared_features = max_squared_features
 
+    def observation_features(self, flat_observations: th.Tensor) -> th.Tensor | None:
+        """The observation's block of the features ``[..., p]`` (a function of the observation alone), or ``None``
+        above ``max_obs_features``."""
+        obs_dim = flat_observations.shape[-1]
+        if obs_dim > self.max_obs_features:
+            return None
+        obs = flat_observations.float().clamp(-10.0, 10.0)
+        return th.cat([obs, obs**2], dim=-1) if obs_dim <= self.max_squared_features else obs
+
+    @staticmethod
+    def time_features(time_steps: th.Tensor) -> th.Tensor:
+        """The time block ``[..., 4]``: ``t/100``, its square and cube, a constant."""
+        t = time_steps.float().unsqueeze(-1) / 100.0
+        return th.cat([t, t**2, t**3, th.ones_like(t)], dim=-1)
+
     def features(self, flat_observations: th.Tensor, time_steps: th.Tensor) -> th.Tensor:
         """``[..., obs_dim]`` observations and ``[...]`` time steps → ``[..., n_features]`` (float32)."""
-        t = time_steps.float().unsqueeze(-1) / 100.0
-        parts = [t, t**2, t**3, th.ones_like(t)]
-        obs_dim = flat_observations.shape[-1]
-        if obs_dim <= self.max_obs_features:
-            obs = flat_observations.float().clamp(-10.0, 10.0)
-            parts = [obs, obs**2, *parts] if obs_dim <= self.max_squared_features else [obs, *parts]
-        return th.cat(parts, dim=-1)
+        observation, time = self.observation_features(flat_observations), self.time_features(time_steps)
+        return time if observation is None else th.cat([observation, time], dim=-1)
 
     def fit(self, features: th.Tensor, returns: th.Tensor) -> th.Tensor:
         """Ridge weights ``[n_tasks, n_features]`` (float64) from ``[n_tasks, batch, n_features]`` features and
         ``[n_tasks, batch]`` returns; the normal equations are formed in float32 and solved in float64."""
-        # one product gives the normal matrix and the right-hand side: [F, R]^T [F, R] = [[F^T F, F^T R], ...]
-        augmented = th.cat([features.float(), returns.float().unsqueeze(-1)], dim=-1)
-        products = (augmented.transpose(1, 2) @ augmented).double()
-        gram, target = products[:, :-1, :-1], products[:, :-1, -1:]
+        gram = (features.transpose(1, 2) @ features).double()
+        target = (features.transpose(1, 2) @ returns.float().unsqueeze(-1)).double()
+        return self._solve(gram, target)
+
+    def _solve(self, gram: th.Tensor, target: th.Tensor) -> th.Tensor:
+        # (The normal matrix is ill-conditioned on one-hot observations, whose groups sum to the constant feature:
+        # the products are kept exactly as they are, a different float32 summation moves the weights ~0.2 %.)
         eye = th.eye(gram.shape[-1], dtype=gram.dtype, device=gram.device)
         scale = gram.diagonal(dim1=1, dim2=2).mean(dim=1).clamp(min=1.0).reshape(-1, 1, 1)
         reg = self.reg_coeff
@@ -116,6 +129,23 @@ class LinearFeatureBaseline:
                     return weights
             reg *= 10.0
         return th.zeros_like(target.squeeze(-1))
+
+    @staticmethod
+    def predict_grouped(
+        row_features: th.Tensor, inverse: th.Tensor, time_features: th.Tensor, weights: th.Tensor
+    ) -> th.Tensor:
+        """:meth:`predict` on the features ``[row_features[inverse], time_features]`` without forming them, for a
+        batch whose observations repeat: the observation block's part of each value is computed once per
+        distinct row (in float64, as :meth:`predict`).
+
+        :param row_features: ``[n_tasks, n_rows, p]``, :meth:`observation_features` of each task's distinct rows
+        :param inverse: ``[n_tasks * batch]``, each entry's row in ``row_features`` flattened to ``[n_tasks * n_rows]``
+        :param time_features: ``[n_tasks, batch, q]``, :meth:`time_features` of every entry
+        """
+        p = row_features.shape[-1]
+        per_row = (row_features.double() @ weights[:, :p].unsqueeze(-1)).reshape(-1)
+        per_time = (time_features.double() @ weights[:, p:].unsqueeze(-1)).squeeze(-1)
+        return (per_row.index_select(0, inverse).reshape(per_time.shape) + per_time).float()
 
     @staticmethod
     def predict(features: th.Tensor, weights: th.Tensor) -> th.Tensor:

@@ -117,26 +117,41 @@ class AdvantageEstimator:
     def _linear_targets(self, rollout: Rollout) -> th.Tensor:
         return rollout.rows_to_tasks(discounted_returns(rollout.rewards, rollout.dones, self.gamma))
 
+    def _linear_values(self, rollout: Rollout, sources: list[Rollout]) -> tuple[th.Tensor, th.Tensor]:
+        """The linear baseline's values of ``rollout`` ``[n_tasks, n_steps]`` and its weights, fitted on ``sources``
+        (or their cached weights). With cached weights and repeating observations
+        (:meth:`~sb3_meta.maml.sampling.Rollout.unique_observations`) the observation block of the features is
+        taken over the distinct rows only (``predict_grouped``); the fit always uses the full features."""
+        cached = sources[0].baseline_weights if len(sources) == 1 else None
+        unique = rollout.unique_observations() if cached is not None else None
+        if cached is not None and unique is not None:
+            flat = flat_features(unique.observations, self.observation_space)
+            row_features = self.linear.observation_features(flat)
+            if row_features is not None:
+                time_features = self.linear.time_features(rollout.rows_to_tasks(rollout.time_steps))
+                return self.linear.predict_grouped(row_features, unique.inverse, time_features, cached), cached
+        features = self._linear_features(rollout)
+        if cached is not None:
+            weights = cached
+        else:
+            parts = [features if source is rollout else self._linear_features(source) for source in sources]
+            targets = [self._linear_targets(source) for source in sources]
+            weights = self.linear.fit(
+                parts[0] if len(parts) == 1 else th.cat(parts, dim=1),
+                targets[0] if len(targets) == 1 else th.cat(targets, dim=1),
+            )
+        return self.linear.predict(features, weights), weights
+
     def __call__(self, rollout: Rollout, fit_on: list[Rollout] | None = None) -> TaskBatch:
         """:param fit_on: for the linear baseline, the rollouts to fit on (``None``: the rollout itself)"""
         rows = rollout.rewards.shape
         if self.baseline == "critic" and rollout.values is not None and rollout.last_values is not None:
             values, last_values = rollout.values, rollout.last_values
         elif self.baseline == "linear":
-            sources = [rollout] if fit_on is None else fit_on
-            features = self._linear_features(rollout)
-            if len(sources) == 1 and sources[0].baseline_weights is not None:
-                weights = sources[0].baseline_weights
-            else:
-                parts = [features if source is rollout else self._linear_features(source) for source in sources]
-                targets = [self._linear_targets(source) for source in sources]
-                weights = self.linear.fit(
-                    parts[0] if len(parts) == 1 else th.cat(parts, dim=1),
-                    targets[0] if len(targets) == 1 else th.cat(targets, dim=1),
-                )
+            values, weights = self._linear_values(rollout, [rollout] if fit_on is None else fit_on)
+            values = values.reshape(rows)
             if fit_on is None:
                 rollout.baseline_weights = weights
-            values = self.linear.predict(features, weights).reshape(rows)
             last_values = th.zeros_like(values[:, 0])  # a batch end is a cut, not bootstrapped
         else:
             values = th.zeros(rows, device=rollout.rewards.device)

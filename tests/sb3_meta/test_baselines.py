@@ -78,3 +78,20 @@ def test_recursions_equal_the_torch_loops_exactly(gamma: float, gae_lambda: floa
     expected_advantages, expected_targets = torch_gae(rewards, values, dones, last_values, gamma, gae_lambda)
     assert th.equal(advantages, expected_advantages) and th.equal(targets, expected_targets)
     assert not th.equal(advantages, rewards - values)  # the recursion did something
+
+
+def test_grouped_predict_equals_the_full_features() -> None:
+    generator = th.Generator().manual_seed(4)
+    n_tasks, n_rows, batch, p = 3, 30, 200, 6
+    row_features = th.randn(n_tasks, n_rows, p, generator=generator)
+    picks = th.randint(0, n_rows - 2, (n_tasks, batch), generator=generator)  # the last rows are padding
+    inverse = (picks + th.arange(n_tasks).unsqueeze(1) * n_rows).reshape(-1)
+    time_features = LinearFeatureBaseline.time_features(th.randint(0, 12, (n_tasks, batch), generator=generator))
+    returns = th.randn(n_tasks, batch, generator=generator)
+    full = th.cat([row_features.reshape(-1, p).index_select(0, inverse).reshape(n_tasks, batch, p), time_features], -1)
+    baseline = LinearFeatureBaseline()
+    weights = baseline.fit(full, returns)
+    predicted = baseline.predict(full, weights)
+    grouped = baseline.predict_grouped(row_features, inverse, time_features, weights)
+    assert th.allclose(grouped, predicted, rtol=1e-6, atol=1e-7)
+    assert predicted.abs().mean() > 0.1

@@ -142,3 +142,20 @@ def test_emaml_meta_gradient_and_statistics_unchanged_on_krazy_world(monkeypatch
     assert {"exploration_grad_ratio", "exploration_snr", "maml_term_snr"} <= fast_logs.keys()
     for key, value in full_logs.items():
         assert fast_logs[key] == pytest.approx(value, rel=1e-4, abs=1e-7), key
+
+
+def test_linear_baseline_advantages_on_distinct_rows_equal_the_whole_batch(monkeypatch: pytest.MonkeyPatch) -> None:
+    model = EMAML("MlpPolicy", "KrazyWorld-v0", n_tasks=4, n_steps_per_task=200, eval_freq=0, seed=6)
+    tasks = model._sample_training_tasks()
+    shared = {name: p.detach() for name, p in model._theta()[1].items()}
+    pre = model._sampler.collect(model._require_env(), tasks, None, shared, model._generator)
+    post = model._sampler.collect(model._require_env(), tasks, None, shared, model._generator)
+    assert pre is not None and post is not None and pre.unique_observations() is not None
+    grouped = [model._advantages(pre), model._advantages(post, fit_on=[pre])]
+    for rollout in (pre, post):
+        rollout._unique, rollout.baseline_weights = None, None  # as if no rows repeated: the full features
+    full = [model._advantages(pre), model._advantages(post, fit_on=[pre])]
+    for fast, slow in zip(grouped, full, strict=True):
+        assert th.allclose(fast.advantages, slow.advantages, atol=1e-4)
+        assert th.allclose(fast.returns, slow.returns, atol=1e-5)
+    assert not th.allclose(full[0].advantages, full[1].advantages)
