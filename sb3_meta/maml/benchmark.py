@@ -4,6 +4,7 @@ setting, each measured in one run.
     python -m sb3_meta.maml.benchmark                      # both regimes, once
     python -m sb3_meta.maml.benchmark --repeats 3          # medians of three runs of each
     python -m sb3_meta.maml.benchmark --regimes ppo        # only EMAML vs PPO
+    python -m sb3_meta.maml.benchmark --regimes ppo --ppo-n-steps 256 --ppo-batch-size 64   # PPO's rollout 8x shorter
 
 ``ppo``: EMAML on KrazyWorld-v0 (32 tasks x 500 steps, 1 inner step) against PPO with SB3's default
 hyperparameters and ``MlpPolicy`` on the same batched env with the same number of parallel envs
@@ -93,9 +94,14 @@ def time_ppo(
     seed: int,
     n_steps: int | None = None,
     threads: int | None = None,
+    batch_size: int | None = None,
 ) -> dict[str, float]:
+    """PPO's env steps per second; ``n_steps`` shrinks the rollout (``batch_size``: SB3's minibatch, default the
+    whole rollout when ``n_steps`` is given, else SB3's 64)."""
     venv = make_task_vec_env(env_id, n_envs, seed=seed)
     kwargs: dict[str, Any] = {} if n_steps is None else {"n_steps": n_steps, "batch_size": n_steps * n_envs}
+    if batch_size is not None:
+        kwargs["batch_size"] = batch_size
     model = PPO("MlpPolicy", venv, seed=seed, **kwargs)
     timesteps = model.n_steps * n_envs if timesteps is None else timesteps
     with torch_threads(threads):
@@ -144,7 +150,9 @@ def _ppo_regime(args: argparse.Namespace) -> dict[str, Any]:
     n_envs = args.n_tasks * args.envs_per_task
     print(
         f"{args.env}: EMAML {args.n_tasks} tasks x {args.n_steps_per_task} steps ({args.envs_per_task} envs per task, "
-        f"1 inner step) vs PPO MlpPolicy defaults, {n_envs} parallel envs, {args.threads} torch thread(s)"
+        f"1 inner step) vs PPO MlpPolicy defaults (n_steps {args.ppo_n_steps or 2048}, batch_size "
+        f"{args.ppo_batch_size or ('whole rollout' if args.ppo_n_steps else 64)}), {n_envs} parallel envs, "
+        f"{args.threads} torch thread(s)"
     )
     emaml_runs, ppo_runs = [], []
     for repeat in range(args.repeats):
@@ -162,7 +170,15 @@ def _ppo_regime(args: argparse.Namespace) -> dict[str, Any]:
             f"  EMAML run {repeat + 1}: {emaml['steps_per_s']:,.0f} env steps/s, "
             f"{emaml['steps_per_cpu_s']:,.0f} per CPU-s ({split})"
         )
-        ppo = time_ppo(args.env, n_envs, args.ppo_timesteps, args.seed + repeat, args.ppo_n_steps, args.threads)
+        ppo = time_ppo(
+            args.env,
+            n_envs,
+            args.ppo_timesteps,
+            args.seed + repeat,
+            args.ppo_n_steps,
+            args.threads,
+            args.ppo_batch_size,
+        )
         print(
             f"  PPO   run {repeat + 1}: {ppo['steps_per_s']:,.0f} env steps/s, "
             f"{ppo['steps_per_cpu_s']:,.0f} per CPU-s ({ppo['steps']:.0f} steps)"
@@ -214,7 +230,19 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--envs-per-task", type=int, default=4)
     parser.add_argument("--iterations", type=int, default=5, help="timed EMAML meta-iterations")
     parser.add_argument("--ppo-timesteps", type=int, default=None, help="default: one full PPO rollout")
-    parser.add_argument("--ppo-n-steps", type=int, default=None, help="only to shrink the test run")
+    parser.add_argument(
+        "--ppo-n-steps",
+        type=int,
+        default=None,
+        help="PPO's n_steps (default SB3's 2048); with it the minibatch is the "
+        "whole rollout unless --ppo-batch-size is given",
+    )
+    parser.add_argument(
+        "--ppo-batch-size",
+        type=int,
+        default=None,
+        help="PPO's minibatch: 64 (SB3's) keeps the default's gradient steps per env step at a smaller --ppo-n-steps",
+    )
     parser.add_argument("--readme-timesteps", type=int, default=64_000, help="EMAML's learn() in the README block")
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--threads", type=int, default=1, help="torch threads for EMAML and PPO (ppo regime)")

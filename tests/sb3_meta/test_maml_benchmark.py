@@ -31,3 +31,18 @@ def test_readme_block_runs_in_a_fresh_process_with_and_without_one_thread(monkey
     result = benchmark.run(["--regimes", "threads", "--readme-timesteps", "640"])["threads"]
     assert len(result["as_written_runs"]) == len(result["one_thread_runs"]) == 1
     assert result["slowdown"] == result["as_written_s"] / result["one_thread_s"]
+
+
+def test_ppo_batch_size_option_reaches_ppo(monkeypatch: pytest.MonkeyPatch) -> None:
+    built: list[dict] = []
+
+    class RecordingPPO(benchmark.PPO):  # type: ignore[misc, name-defined]
+        def __init__(self, *args, **kwargs) -> None:  # type: ignore[no-untyped-def]
+            built.append(kwargs)
+            super().__init__(*args, **kwargs)
+
+    monkeypatch.setattr(benchmark, "PPO", RecordingPPO)
+    benchmark.time_ppo("KrazyWorld-v0", 2, None, 0, n_steps=8, batch_size=4)
+    benchmark.time_ppo("KrazyWorld-v0", 2, None, 0, n_steps=8)
+    assert [kwargs["batch_size"] for kwargs in built] == [4, 16]  # given, else the whole rollout
+    assert built[0]["n_steps"] == 8
