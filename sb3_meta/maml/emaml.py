@@ -113,8 +113,9 @@ class EMAML(MAML):
           even ``n_tasks``; the MAML term then sees ``n_tasks / 2`` distinct tasks.
     :param term_statistics_freq: log the term's gradient statistics (``train/exploration_grad_ratio``,
         ``train/exploration_snr``, ``train/maml_term_snr``) every this many meta-iterations; 0: never. They
-        need per-task gradients of both terms: measured on KrazyWorld-v0 at 32 tasks, objective and backward
-        took 1.8× as long with them (``"lvc"``: 2.9×, a second inner update), about 20% of a meta-iteration
+        need per-task gradients of both terms, one more backward pass through the inner update: measured on
+        KrazyWorld-v0 at 32 tasks, objective and backward took 1.8× as long with them (167 against 92 ms, about
+        14% of a meta-iteration; ``"lvc"``, measured before: 2.9×, a second inner update)
     """
 
     _allows_exploration: ClassVar[bool] = True
