@@ -29,9 +29,6 @@ from krazy_gym.core.tiles import N_TILES, Tile
 NORMAL, WALL, GOAL, ICE, DEATH, LOCK, KEY, TELEPORTER, ENERGY = (int(tile) for tile in Tile)
 NO_TILE = -1  # "final" tile of a step whose move was blocked
 TILE_BIT = np.left_shift(1, np.arange(N_TILES, dtype=np.int64))
-#: Indexed by final tile + 1 (so that NO_TILE reads entry 0): does the step consume the tile it ends on?
-CONSUMED = np.zeros(N_TILES + 1, dtype=bool)
-CONSUMED[[GOAL + 1, KEY + 1, ENERGY + 1]] = True
 
 
 _ROW_STARTS: dict[int, np.ndarray] = {}
@@ -97,12 +94,14 @@ def compile_tasks(boards: np.ndarray, starts: np.ndarray, palettes: np.ndarray, 
     padded = np.full((n, geo.width * geo.width), WALL, dtype=np.int8)
     padded[:, geo.cell_to_padded] = boards.reshape(n, -1)
     palettes = np.asarray(palettes, dtype=np.int8)
-    codes = np.take_along_axis(palettes, padded.astype(np.int64), axis=1)
+    # palette[board] row by row, as one flat gather (take_along_axis builds its index grids per call)
+    codes = palettes.reshape(-1).take(padded + row_starts(n, N_TILES)[:, None])
     partner = np.full(padded.shape, -1, dtype=np.int64)
     teleporter = padded == TELEPORTER
     counts = teleporter.sum(axis=1)
     if n and (counts == counts[0]).all():
-        cells = np.nonzero(teleporter)[1].reshape(n, int(counts[0]))  # each row's in reading order
+        # each row's in reading order (a 1-D nonzero: much cheaper than a 2-D one)
+        cells = (teleporter.reshape(-1).nonzero()[0] % padded.shape[1]).reshape(n, int(counts[0]))
         partner[rows[:, None], cells[:, 0::2]] = cells[:, 1::2]
         partner[rows[:, None], cells[:, 1::2]] = cells[:, 0::2]
     else:
@@ -120,6 +119,34 @@ def compile_tasks(boards: np.ndarray, starts: np.ndarray, palettes: np.ndarray, 
         palettes=palettes,
         present_types=present,
     )
+
+
+def ice_runs(boards: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """int8 ``[n, width**2, 4]``: for every ice cell of padded ``boards`` ``[n, width**2]`` and every button (flat
+    ``offsets`` ``[n, 4]``), how many ice tiles follow it in a row along the button's move (0 elsewhere).
+
+    Ice is never consumed and always passable, so a slide from an ice cell crosses exactly these tiles and then
+    tries the first non-ice cell once: :func:`step_many` slides in one gather instead of one loop per ice tile.
+    """
+    n, cells = boards.shape
+    runs = np.zeros((n, cells, 4), dtype=np.int8)
+    flat = boards.reshape(-1)
+    at = (flat == ICE).nonzero()[0]  # flat indices of the ice cells (1-D nonzero: much cheaper than 2-D)
+    ahead = at[:, None] + offsets.take(at // cells, axis=0)  # [ice cells, 4]: the flat tile ahead
+    # Most ice runs are empty: follow only the moves whose first tile ahead is ice too, one tile per pass.
+    entry = (flat.take(ahead) == ICE).reshape(-1).nonzero()[0]  # = ice cell row * 4 + button
+    if len(entry):
+        tile = ahead.reshape(-1).take(entry)
+        move = tile - at.take(entry >> 2)
+        length = np.ones(len(entry), dtype=np.int8)
+        live = np.arange(len(entry))
+        tile += move
+        while len(live):  # every tile ahead is on the board (ice lies on it) or on its wall padding
+            live = live[flat.take(tile.take(live)) == ICE]
+            length[live] += 1
+            tile[live] += move.take(live)
+        runs.reshape(-1)[at.take(entry >> 2) * 4 + (entry & 3)] = length
+    return runs
 
 
 def compile_task_list(tasks: list[KrazyTask]) -> LayoutBatch:
@@ -208,27 +235,41 @@ def step_one(
 class BatchStep(NamedTuple):
     reward: np.ndarray  # float32 [n]: goals collected this step
     died: np.ndarray  # bool [n]: entered a death tile
-    final: np.ndarray  # int8 [n]: the tile the move ended on, NO_TILE if blocked
+    effect: np.ndarray  # int8 [n]: the row of the effect tables below (how the move ended)
     visited: np.ndarray  # int64 [n]: bit t set where tile type t was entered during the step
     consumed: np.ndarray  # indices of the envs whose tile under the agent was consumed (now normal)
     consumed_at: np.ndarray  # where those tiles lie in the flattened board array (``board.reshape(-1)``)
 
 
-# Per-step effects as lookup tables indexed by final tile + 1 (entry 0: the move was blocked, NO_TILE).
-#: Tile-type bit of the tile a step ends on (0 when blocked).
-FINAL_BIT = np.concatenate([[0], TILE_BIT])
-#: Goals collected by a step ending on each tile.
-FINAL_REWARD = np.zeros(N_TILES + 1, dtype=np.float32)
-FINAL_REWARD[GOAL + 1] = 1.0
+# Per-step effects as lookup tables indexed by an "effect row": 0 when the move was blocked, t + 1 when it
+# ended on tile t, N_TILES + 1 + t when it slid over ice and then ended on tile t (not ice). One gather per
+# table gives every env's effect, slides included (``visited`` then carries the ice bit too).
+N_ROWS = 2 * N_TILES + 1
+#: The tile each row ends on (NO_TILE when blocked).
+ROW_TILE = np.concatenate([[NO_TILE], np.arange(N_TILES), np.arange(N_TILES)]).astype(np.int8)
+#: Tile-type bits entered by a step of each row.
+FINAL_BIT = np.concatenate([[0], TILE_BIT, TILE_BIT | TILE_BIT[ICE]])
+#: Goals collected by a step of each row.
+FINAL_REWARD = (ROW_TILE == GOAL).astype(np.float32)
+#: Does the step consume the tile it ends on / pick up the key / die / teleport?
+CONSUMED = np.isin(ROW_TILE, [GOAL, KEY, ENERGY])
+GETS_KEY, DIES, TELEPORTS = ROW_TILE == KEY, ROW_TILE == DEATH, ROW_TILE == TELEPORTER
+#: Indexed by tile + N_TILES * has_key (``key_row``): the row of a first move onto that tile (0 where blocked:
+#: a wall; a lock without the key), and of a move on from an ice tile (ICE + 1 while still on ice).
+ENTRY = np.tile(np.arange(1, N_TILES + 1, dtype=np.int8), 2)
+ENTRY[[WALL, N_TILES + WALL, LOCK]] = 0
+SLIDE = np.where(ENTRY == 0, 0, ENTRY + N_TILES).astype(np.int8)
+SLIDE[[ICE, N_TILES + ICE]] = ICE + 1
+for _table in (TILE_BIT, ROW_TILE, FINAL_BIT, FINAL_REWARD, CONSUMED, GETS_KEY, DIES, TELEPORTS, ENTRY, SLIDE):
+    _table.flags.writeable = False
 _ENERGY_GAIN: dict[int, np.ndarray] = {}
 
 
 def _energy_gain(energy_replenish: int) -> np.ndarray:
-    """Energy added by a step ending on each tile, one action's cost (1) included, indexed as :data:`FINAL_BIT`."""
+    """Energy added by a step of each effect row, one action's cost (1) included."""
     gain = _ENERGY_GAIN.get(energy_replenish)
     if gain is None:
-        gain = np.full(N_TILES + 1, -1, dtype=np.int64)
-        gain[ENERGY + 1] += energy_replenish
+        gain = np.where(ROW_TILE == ENERGY, energy_replenish - 1, -1).astype(np.int64)
         gain.flags.writeable = False
         _ENERGY_GAIN[energy_replenish] = gain
     return gain
@@ -243,54 +284,61 @@ def step_many(
     energy: np.ndarray,
     actions: np.ndarray,
     energy_replenish: int,
+    runs: np.ndarray,
     entered: list[list[int]] | None = None,
+    key_row: np.ndarray | None = None,
 ) -> BatchStep:
     """One step of ``n`` envs at once; ``board``, ``pos``, ``has_key`` and ``energy`` are updated in place.
 
     :param board: int8 ``[n, width**2]``; :param partner: ``[n, width**2]``; :param offsets: ``[n, 4]``, the flat
-        offset of each env's buttons
+        offset of each env's buttons; :param runs: their :func:`ice_runs`
     :param entered: if given, a list of ``n`` lists that receive the tiles entered during the step, in order
+    :param key_row: if given, int8 ``[n]`` equal to ``N_TILES * has_key``, kept so (updated in place) by the step
     """
     n, cells = board.shape
     flat_board, base = board.reshape(-1), row_starts(n, cells)
     step = offsets.reshape(-1).take(row_starts(n, 4) + actions)
-    here = base + pos
-    target = here + step
-    tile = flat_board.take(target)
-    moved = (tile != WALL) & ((tile != LOCK) | has_key)
-    np.copyto(here, target, where=moved)
-    sliding = np.flatnonzero(moved & (tile == ICE))
-    slid = sliding[:0]  # the envs that moved on from an ice tile
-    count = moved.astype(np.int64) if entered is not None else None  # tiles entered
-    while len(sliding):  # the few envs on ice repeat their move
-        target = here.take(sliding) + step.take(sliding)
-        next_tile = flat_board.take(target)
-        go = (next_tile != WALL) & ((next_tile != LOCK) | has_key.take(sliding))
-        sliding, target, next_tile = sliding[go], target[go], next_tile[go]
-        if not len(slid):
-            slid = sliding
-        here[sliding] = target
+    target = base + pos + step
+    if key_row is None:
+        key_row = has_key * np.int8(N_TILES)
+        keep_key_row = False
+    else:
+        keep_key_row = True
+    effect = ENTRY.take(flat_board.take(target) + key_row)
+    here = np.where(effect, target, base + pos)
+    on_ice = (effect == ICE + 1).nonzero()[0]
+    count = (effect != 0).astype(np.int64) if entered is not None else None  # tiles entered
+    if len(on_ice):  # the envs on ice cross the run of ice ahead, then try the next tile once
+        at, direction = target.take(on_ice), step.take(on_ice)
+        run = runs.reshape(-1).take(at * 4 + actions.take(on_ice))
+        at += run * direction
+        ahead = at + direction
+        row = SLIDE.take(flat_board.take(ahead) + key_row.take(on_ice))  # never ice: 0 where blocked
+        moved = row.astype(bool)
+        here[on_ice] = np.where(moved, ahead, at)
+        effect[on_ice] = np.where(moved, row, np.int8(ICE + 1))
         if count is not None:
-            count[sliding] += 1
-        tile[sliding] = next_tile
-        sliding = sliding[next_tile == ICE]
-    final = np.where(moved, tile, np.int8(NO_TILE))
-    effect = final + 1  # the row of the lookup tables
-    visited = FINAL_BIT.take(effect)
-    visited[slid] |= TILE_BIT[ICE]
+            count[on_ice] += run + moved
     if entered is not None and count is not None:
-        for index in np.flatnonzero(moved).tolist():
-            entered[index].extend([ICE] * (int(count[index]) - 1) + [int(tile[index])])
+        for index in effect.nonzero()[0].tolist():
+            entered[index].extend([ICE] * (int(count[index]) - 1) + [int(ROW_TILE[effect[index]])])
 
-    has_key |= final == KEY
+    picked = GETS_KEY.take(effect).nonzero()[0]
+    if len(picked):
+        has_key[picked] = True
+        if keep_key_row:
+            key_row[picked] = N_TILES
     energy += _energy_gain(energy_replenish).take(effect)
-    consumed = np.flatnonzero(CONSUMED.take(effect))
+    consumed = CONSUMED.take(effect).nonzero()[0]
     consumed_at = here.take(consumed)
     flat_board[consumed_at] = NORMAL
     np.subtract(here, base, out=pos)
-    teleported = np.flatnonzero(final == TELEPORTER)
-    pos[teleported] = partner.reshape(-1).take(here.take(teleported))
-    return BatchStep(FINAL_REWARD.take(effect), final == DEATH, final, visited, consumed, consumed_at)
+    teleported = TELEPORTS.take(effect).nonzero()[0]
+    if len(teleported):
+        pos[teleported] = partner.reshape(-1).take(here.take(teleported))
+    return BatchStep(
+        FINAL_REWARD.take(effect), DIES.take(effect), effect, FINAL_BIT.take(effect), consumed, consumed_at
+    )
 
 
 #: Number of set bits of every tile-type bit mask (bit t = tile type t).

@@ -71,6 +71,21 @@ def _cell_entries(size: int, start: int) -> np.ndarray:
     return entries
 
 
+_WINDOW_OFFSETS: dict[int, np.ndarray] = {}
+
+
+def _window_offsets(n: int, dim: int) -> np.ndarray:
+    """``[WINDOW_CELLS, n]``: flat offset of window cell ``k``'s one-hot group in row ``i`` of an ``[n, dim]``
+    array, window cells first so that every operation on it runs along the batch (a view of one array per
+    ``dim``, grown as needed)."""
+    offsets = _WINDOW_OFFSETS.get(dim)
+    if offsets is None or offsets.shape[1] < n:
+        offsets = np.arange(WINDOW_CELLS)[:, None] * N_TILES + row_starts(max(n, 1024), dim)
+        offsets.flags.writeable = False
+        _WINDOW_OFFSETS[dim] = offsets
+    return offsets[:, :n]
+
+
 def encode_local(
     codes: np.ndarray, pos: np.ndarray, has_key: np.ndarray, energy: np.ndarray, budget: int, geo: Geometry
 ) -> np.ndarray:
@@ -78,8 +93,8 @@ def encode_local(
     n = len(pos)
     dim = local_obs_dim(geo.size)
     out = np.zeros((n, dim), dtype=np.float32)
-    window = codes.reshape(-1).take((row_starts(n, codes.shape[1]) + pos)[:, None] + geo.window)
-    out.reshape(-1)[_one_hot_offsets(n, dim, WINDOW_CELLS) + window] = 1.0
+    window = codes.reshape(-1).take(geo.window[:, None] + (row_starts(n, codes.shape[1]) + pos))
+    out.reshape(-1)[_window_offsets(n, dim) + window] = 1.0
     return _position_key_energy(out, WINDOW_CELLS * N_TILES, pos, has_key, energy, budget, geo)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Sequence
 from itertools import repeat
 from typing import Any
@@ -109,33 +110,35 @@ class TaskVecEnv(VecEnv):
         steps, episode_return = self._steps, self._episode_return
         steps += 1
         episode_return += rewards
-        truncated = ~terminated & (steps >= self.max_episode_steps)
-        dones = terminated | truncated
+        dones = terminated | (steps >= self.max_episode_steps)
         obs = self._observe()  # before the auto-reset: where an episode ended, its terminal observation
-        finished = np.flatnonzero(dones)
+        finished = dones.nonzero()[0]
         if len(finished):
             elapsed = round(time.time() - self._start_time, 6)
             key = self.final_info_key
-            merge = self.step_info
-            for index, terminal, was_truncated, total, length, value in zip(
-                finished.tolist(),
-                obs.take(finished, axis=0),
-                truncated.take(finished).tolist(),
-                episode_return.take(finished).tolist(),
-                steps.take(finished).tolist(),
-                self._final_values(finished, terminated.take(finished)),
-                strict=True,
-            ):
-                final = {
+            # One comprehension builds every record; the terminal observations are views of one copied block.
+            records = [
+                {
                     "terminal_observation": terminal,
                     "TimeLimit.truncated": was_truncated,
                     "episode": {"r": total, "l": length, "t": elapsed},
                     key: value,
                 }
-                if merge:
-                    infos[index].update(final)
-                else:
-                    infos[index] = final
+                for terminal, was_truncated, total, length, value in zip(
+                    obs.take(finished, axis=0),
+                    # an episode that ended without terminating was truncated
+                    np.logical_not(terminated.take(finished)).tolist(),
+                    episode_return.take(finished).tolist(),
+                    steps.take(finished).tolist(),
+                    self._final_values(finished, terminated.take(finished)),
+                    strict=True,
+                )
+            ]
+            if self.step_info:
+                for index, record in zip(finished.tolist(), records, strict=True):
+                    infos[index].update(record)
+            else:
+                deque(map(infos.__setitem__, finished.tolist(), records), maxlen=0)  # infos[i] = record, in C
             self._begin(finished)
             obs[finished] = self._first_observations(finished)
         return obs, np.asarray(rewards, dtype=np.float32), dones, infos

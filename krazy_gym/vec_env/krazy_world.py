@@ -7,13 +7,27 @@ from typing import Any
 
 import numpy as np
 
-from krazy_gym.core.dynamics import Geometry, compile_task_list, compile_tasks, geometry, step_many, visited_fraction
+from krazy_gym.core.dynamics import (
+    Geometry,
+    LayoutBatch,
+    compile_task_list,
+    compile_tasks,
+    geometry,
+    ice_runs,
+    step_many,
+    visited_fraction,
+)
 from krazy_gym.core.generate import TaskBatch, generate_tasks, task_uniforms
 from krazy_gym.core.observe import encode_global, encode_image, encode_local
 from krazy_gym.core.task import KrazyTask
 from krazy_gym.core.tiles import N_TILES, Tile
 from krazy_gym.envs.krazy_world import KrazyWorldEnv
 from krazy_gym.vec_env.base import TaskVecEnv
+
+
+def _fields(layouts: LayoutBatch) -> dict[str, np.ndarray]:
+    """The arrays a loaded task keeps, by name: the :class:`LayoutBatch` fields and their :func:`ice_runs`."""
+    return {**layouts._asdict(), "runs": ice_runs(layouts.boards, layouts.offsets)}
 
 
 class KrazyWorldVecEnv(TaskVecEnv):
@@ -50,16 +64,18 @@ class KrazyWorldVecEnv(TaskVecEnv):
         self._board, self._codes = self._tiles
         self._partner = np.zeros((n, cells), dtype=np.int32)
         self._offsets = np.zeros((n, 4), dtype=np.int64)
+        self._runs = np.zeros((n, cells, 4), dtype=np.int8)  # ice_runs of each loaded task
         # The integer state in one array, so that a reset restores it in one operation; rows: position, energy,
-        # goals collected, tile types visited (bits). `_initial` holds each row's value at an episode's start.
-        self._state = np.zeros((4, n), dtype=np.int64)
-        self._initial = np.zeros((4, n), dtype=np.int64)
+        # goals collected, tile types visited (bits), has the key (0/1), N_TILES where it has the key (the row
+        # offset of step_many's tables). `_initial` holds each row's value at an episode's start.
+        self._state = np.zeros((6, n), dtype=np.int64)
+        self._initial = np.zeros((6, n), dtype=np.int64)
         self._initial[1] = self.energy_budget
         self._initial[3] = 1 << int(Tile.NORMAL)  # the start tile counts as entered
-        self._pos, self._energy, self._goals, self._visited = self._state
-        self._has_key = np.zeros(n, dtype=bool)
+        self._pos, self._energy, self._goals, self._visited, self._has_key, self._key_row = self._state
         self._present = np.zeros(n, dtype=np.int64)
         self._palette = np.zeros((n, N_TILES), dtype=np.int8)
+        self._normal_codes = self._palette[:, Tile.NORMAL]  # a view: the code a consumed tile shows
         self._start = self._initial[0]  # a view: loading a task sets its start
         self._fixed_loaded = np.zeros(n, dtype=bool)
         # The first observation of each sub-env whose fixed task is loaded, valid until the task changes.
@@ -71,6 +87,7 @@ class KrazyWorldVecEnv(TaskVecEnv):
             "codes": self._init_codes,
             "partner": self._partner,
             "offsets": self._offsets,
+            "runs": self._runs,
             "starts": self._start,
             "present_types": self._present,
             "palettes": self._palette,
@@ -92,10 +109,10 @@ class KrazyWorldVecEnv(TaskVecEnv):
         config = envs[0].config
         refill, width = self.refill, task_uniforms(config)
         batch = generate_tasks(config, np.concatenate([env.np_random.random((refill, width)) for env in envs]))
-        layouts = compile_tasks(batch.boards, batch.starts, batch.palettes, batch.moves)
+        fields = _fields(compile_tasks(batch.boards, batch.starts, batch.palettes, batch.moves))
         targets = np.array(indices)
         for name, array in self._ahead.items():
-            values = getattr(layouts, name)
+            values = fields[name]
             array[targets] = values.reshape(len(envs), refill, *values.shape[1:])
         for position, (index, env) in enumerate(zip(indices, envs, strict=True)):
             env.keep(batch, position * refill, (position + 1) * refill)
@@ -152,18 +169,18 @@ class KrazyWorldVecEnv(TaskVecEnv):
                 loaded[index] = None
                 others.append((index, env._task))
             if ahead:
-                targets, where = np.array(ahead), (np.array(ahead), np.array(slots))
+                targets = np.array(ahead)
+                rows = targets * self.refill + np.array(slots)  # one flat row index: cheaper than two
                 for name, array in self._ahead.items():
-                    self._slot_arrays[name][targets] = array[where]
+                    self._slot_arrays[name][targets] = array.reshape(-1, *array.shape[2:]).take(rows, axis=0)
             if others:
                 targets = np.array([index for index, _ in others])
-                layouts = compile_task_list([task for _, task in others])
+                fields = _fields(compile_task_list([task for _, task in others]))
                 for name, array in self._slot_arrays.items():
-                    array[targets] = getattr(layouts, name)
+                    array[targets] = fields[name]
         # take() gathers faster than fancy indexing does
         self._tiles[:, indices] = self._init_tiles.take(indices, axis=1)
         self._state[:, indices] = self._initial.take(indices, axis=1)
-        self._has_key[indices] = False
 
     def _first_observations(self, indices: np.ndarray) -> np.ndarray:
         # An episode of a fixed task starts from the same state every time: its first observation is kept.
@@ -186,9 +203,12 @@ class KrazyWorldVecEnv(TaskVecEnv):
             self._energy,
             actions,
             self.energy_replenish,
+            self._runs,
             entered,
+            self._key_row,
         )
-        self._codes.reshape(-1)[result.consumed_at] = self._palette[result.consumed, Tile.NORMAL]
+        if len(result.consumed):
+            self._codes.reshape(-1)[result.consumed_at] = self._normal_codes.take(result.consumed)
         self._visited |= result.visited
         np.add(self._goals, result.reward, out=self._goals, casting="unsafe")
         self._died = result.died
@@ -219,13 +239,13 @@ class KrazyWorldVecEnv(TaskVecEnv):
         }
 
     def _final_values(self, indices: np.ndarray, terminated: np.ndarray) -> list[Any]:
-        stats = np.empty((len(indices), 3))  # one row per episode, converted to Python floats in one call
-        stats[:, 0] = self._goals.take(indices)
-        stats[:, 1] = self._died.take(indices)
-        stats[:, 2] = visited_fraction(self._visited.take(indices), self._present.take(indices))
+        stats = np.empty((3, len(indices)))  # one row per statistic, converted to Python floats in one call
+        stats[0] = self._goals.take(indices)
+        stats[1] = self._died.take(indices)
+        stats[2] = visited_fraction(self._visited.take(indices), self._present.take(indices))
         return [
             {"goals": goals, "death_tile_deaths": deaths, "tile_types_visited": visited}
-            for goals, deaths, visited in stats.tolist()
+            for goals, deaths, visited in zip(*stats.tolist(), strict=True)
         ]
 
     def board(self, index: int) -> np.ndarray:
