@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import time
-from collections import deque
 from collections.abc import Sequence
 from itertools import repeat
 from typing import Any
@@ -138,7 +137,8 @@ class TaskVecEnv(VecEnv):
                 for index, record in zip(finished.tolist(), records, strict=True):
                     infos[index].update(record)
             else:
-                deque(map(infos.__setitem__, finished.tolist(), records), maxlen=0)  # infos[i] = record, in C
+                for index, record in zip(finished.tolist(), records, strict=True):
+                    infos[index] = record
             self._begin(finished)
             obs[finished] = self._first_observations(finished)
         return obs, np.asarray(rewards, dtype=np.float32), dones, infos
