@@ -3,10 +3,11 @@
 Boards are stored row-major with :data:`~krazy_gym.core.task.PAD` cells of wall around them, so that a move
 is an offset of the flat index and never needs a bounds check (off the board is a wall). The scalar version
 walks the move (and any ice slide) tile by tile and serves the single Gymnasium env, where numpy's per-call
-overhead would dominate; the batched version serves the vector env: one lookup per env for the move, then a
-loop over the few envs still sliding on ice. Loading a task is therefore a few array copies (no per-task
-tables), and :func:`compile_tasks` compiles many tasks per numpy call. Tests check that both steps agree step
-for step.
+overhead would dominate; the batched version serves the vector env: one lookup per env for the move, one
+gather per effect table (indexed by how the move ended), and for the envs that stepped onto ice one more
+gather that crosses the run of ice ahead (:func:`ice_runs`, a per-task table: ice is never consumed). Loading a
+task is therefore a few array copies, and :func:`compile_tasks` compiles many tasks per numpy call. Tests check
+that both steps agree step for step.
 
 Order of effects in one step (krazy_world.md): the action costs 1 energy; the agent moves unless the move is
 blocked (a wall, the border, a lock without the key); on ice it repeats the same move for free until it stands

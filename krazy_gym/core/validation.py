@@ -107,7 +107,7 @@ def check_action(action: Any) -> int:
 
 def check_actions(actions: Any, num_envs: int) -> np.ndarray:
     """The actions of a batched env as an ``int64`` array ``[num_envs]``: integers in 0..3, one per sub-env (an
-    ``[num_envs, 1]`` column is accepted too). One dtype, shape, min and max check: cheap enough per step."""
+    ``[num_envs, 1]`` column is accepted too). One dtype, shape and range check: cheap enough per step."""
     array = np.asarray(actions)
     if array.dtype.kind not in "iu":
         raise TypeError(
@@ -118,11 +118,12 @@ def check_actions(actions: Any, num_envs: int) -> np.ndarray:
         if array.shape != (num_envs, 1):
             raise ValueError(f"actions must have shape ({num_envs},), one per sub-env, got shape {array.shape}")
         array = array[:, 0]
-    if array.min() < 0 or array.max() >= N_ACTIONS:
+    array = array.astype(np.int64, copy=False)
+    if len(array) and array.view(np.uint64).max() >= N_ACTIONS:  # negatives read as huge: one reduction
         raise ValueError(
             f"actions must lie in the action space Discrete({N_ACTIONS}) (0 to {N_ACTIONS - 1}), got {array.tolist()}"
         )
-    return array.astype(np.int64, copy=False)
+    return array
 
 
 # --- text layouts and maze walls ---------------------------------------------------------------------------------

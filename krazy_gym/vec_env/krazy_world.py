@@ -78,6 +78,9 @@ class KrazyWorldVecEnv(TaskVecEnv):
         self._normal_codes = self._palette[:, Tile.NORMAL]  # a view: the code a consumed tile shows
         self._start = self._initial[0]  # a view: loading a task sets its start
         self._fixed_loaded = np.zeros(n, dtype=bool)
+        # Boards that differ from their task's start (a tile was consumed, or a new task was loaded): a reset
+        # restores only these.
+        self._dirty = np.zeros(n, dtype=bool)
         # The first observation of each sub-env whose fixed task is loaded, valid until the task changes.
         self._first_obs = np.zeros((n, *self.observation_space.shape), dtype=self.observation_space.dtype)  # type: ignore[misc]
         self._first_obs_valid = np.zeros(n, dtype=bool)
@@ -122,6 +125,7 @@ class KrazyWorldVecEnv(TaskVecEnv):
         # A sub-env whose fixed task is loaded needs no Python work; others take their next task.
         todo = indices[~self._fixed_loaded[indices]].tolist()
         if todo:
+            self._dirty[todo] = True
             envs, sources, loaded = self.envs, self._ahead_source, self._loaded
             ahead: list[int] = []
             slots: list[int] = []
@@ -179,7 +183,10 @@ class KrazyWorldVecEnv(TaskVecEnv):
                 for name, array in self._slot_arrays.items():
                     array[targets] = fields[name]
         # take() gathers faster than fancy indexing does
-        self._tiles[:, indices] = self._init_tiles.take(indices, axis=1)
+        dirty = indices[self._dirty.take(indices)]
+        if len(dirty):
+            self._tiles[:, dirty] = self._init_tiles.take(dirty, axis=1)
+            self._dirty[dirty] = False
         self._state[:, indices] = self._initial.take(indices, axis=1)
 
     def _first_observations(self, indices: np.ndarray) -> np.ndarray:
@@ -209,6 +216,7 @@ class KrazyWorldVecEnv(TaskVecEnv):
         )
         if len(result.consumed):
             self._codes.reshape(-1)[result.consumed_at] = self._normal_codes.take(result.consumed)
+            self._dirty[result.consumed] = True
         self._visited |= result.visited
         np.add(self._goals, result.reward, out=self._goals, casting="unsafe")
         self._died = result.died
