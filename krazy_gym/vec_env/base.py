@@ -115,6 +115,7 @@ class TaskVecEnv(VecEnv):
         if len(finished):
             elapsed = round(time.time() - self._start_time, 6)
             key = self.final_info_key
+            ended = terminated.take(finished)
             # One comprehension builds every record; the terminal observations are views of one copied block.
             records = [
                 {
@@ -125,11 +126,10 @@ class TaskVecEnv(VecEnv):
                 }
                 for terminal, was_truncated, total, length, value in zip(
                     obs.take(finished, axis=0),
-                    # an episode that ended without terminating was truncated
-                    np.logical_not(terminated.take(finished)).tolist(),
+                    np.logical_not(ended).tolist(),  # an episode that ended without terminating was truncated
                     episode_return.take(finished).tolist(),
                     steps.take(finished).tolist(),
-                    self._final_values(finished, terminated.take(finished)),
+                    self._final_values(finished, ended),
                     strict=True,
                 )
             ]
