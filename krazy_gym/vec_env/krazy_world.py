@@ -36,6 +36,9 @@ class KrazyWorldVecEnv(TaskVecEnv):
     New tasks are drawn and compiled many per numpy call: the sub-envs of a reset that have no task drawn
     ahead each draw :attr:`refill` tasks ahead from their own streams, all of them in one batch, whose compiled
     rows wait in the vec env's arrays (each sub-env's stream stays what the single env with its seed draws).
+    Each loaded task also keeps its :func:`~krazy_gym.core.dynamics.ice_runs`, so that a slide is one gather.
+    Every ``step`` returns a fresh observation array (a caller may keep it; terminal observations are views of
+    their own copied block).
     """
 
     envs: list[KrazyWorldEnv]  # type: ignore[assignment]
