@@ -7,7 +7,16 @@ from typing import Any
 
 import numpy as np
 
-from krazy_gym.core.dynamics import Geometry, compile_task_list, compile_tasks, geometry, step_many, visited_fraction
+from krazy_gym.core.dynamics import (
+    Geometry,
+    LayoutBatch,
+    compile_task_list,
+    compile_tasks,
+    geometry,
+    ice_runs,
+    step_many,
+    visited_fraction,
+)
 from krazy_gym.core.generate import TaskBatch, generate_tasks, task_uniforms
 from krazy_gym.core.observe import encode_global, encode_image, encode_local
 from krazy_gym.core.task import KrazyTask
@@ -16,12 +25,20 @@ from krazy_gym.envs.krazy_world import KrazyWorldEnv
 from krazy_gym.vec_env.base import TaskVecEnv
 
 
+def _fields(layouts: LayoutBatch) -> dict[str, np.ndarray]:
+    """The arrays a loaded task keeps, by name: the :class:`LayoutBatch` fields and their :func:`ice_runs`."""
+    return {**layouts._asdict(), "runs": ice_runs(layouts.boards, layouts.offsets)}
+
+
 class KrazyWorldVecEnv(TaskVecEnv):
     """Batched :class:`~krazy_gym.KrazyWorldEnv`: ``n`` boards stepped by one call of numpy operations.
 
     New tasks are drawn and compiled many per numpy call: the sub-envs of a reset that have no task drawn
     ahead each draw :attr:`refill` tasks ahead from their own streams, all of them in one batch, whose compiled
     rows wait in the vec env's arrays (each sub-env's stream stays what the single env with its seed draws).
+    Each loaded task also keeps its :func:`~krazy_gym.core.dynamics.ice_runs`, so that a slide is one gather.
+    Every ``step`` returns a fresh observation array (a caller may keep it; terminal observations are views of
+    their own copied block).
     """
 
     envs: list[KrazyWorldEnv]  # type: ignore[assignment]
@@ -50,18 +67,23 @@ class KrazyWorldVecEnv(TaskVecEnv):
         self._board, self._codes = self._tiles
         self._partner = np.zeros((n, cells), dtype=np.int32)
         self._offsets = np.zeros((n, 4), dtype=np.int64)
+        self._runs = np.zeros((n, cells, 4), dtype=np.int8)  # ice_runs of each loaded task
         # The integer state in one array, so that a reset restores it in one operation; rows: position, energy,
-        # goals collected, tile types visited (bits). `_initial` holds each row's value at an episode's start.
-        self._state = np.zeros((4, n), dtype=np.int64)
-        self._initial = np.zeros((4, n), dtype=np.int64)
+        # goals collected, tile types visited (bits), has the key (0/1), N_TILES where it has the key (the row
+        # offset of step_many's tables). `_initial` holds each row's value at an episode's start.
+        self._state = np.zeros((6, n), dtype=np.int64)
+        self._initial = np.zeros((6, n), dtype=np.int64)
         self._initial[1] = self.energy_budget
         self._initial[3] = 1 << int(Tile.NORMAL)  # the start tile counts as entered
-        self._pos, self._energy, self._goals, self._visited = self._state
-        self._has_key = np.zeros(n, dtype=bool)
+        self._pos, self._energy, self._goals, self._visited, self._has_key, self._key_row = self._state
         self._present = np.zeros(n, dtype=np.int64)
         self._palette = np.zeros((n, N_TILES), dtype=np.int8)
+        self._normal_codes = self._palette[:, Tile.NORMAL]  # a view: the code a consumed tile shows
         self._start = self._initial[0]  # a view: loading a task sets its start
         self._fixed_loaded = np.zeros(n, dtype=bool)
+        # Boards that differ from their task's start (a tile was consumed, or a new task was loaded): a reset
+        # restores only these.
+        self._dirty = np.zeros(n, dtype=bool)
         # The first observation of each sub-env whose fixed task is loaded, valid until the task changes.
         self._first_obs = np.zeros((n, *self.observation_space.shape), dtype=self.observation_space.dtype)  # type: ignore[misc]
         self._first_obs_valid = np.zeros(n, dtype=bool)
@@ -71,6 +93,7 @@ class KrazyWorldVecEnv(TaskVecEnv):
             "codes": self._init_codes,
             "partner": self._partner,
             "offsets": self._offsets,
+            "runs": self._runs,
             "starts": self._start,
             "present_types": self._present,
             "palettes": self._palette,
@@ -92,10 +115,10 @@ class KrazyWorldVecEnv(TaskVecEnv):
         config = envs[0].config
         refill, width = self.refill, task_uniforms(config)
         batch = generate_tasks(config, np.concatenate([env.np_random.random((refill, width)) for env in envs]))
-        layouts = compile_tasks(batch.boards, batch.starts, batch.palettes, batch.moves)
+        fields = _fields(compile_tasks(batch.boards, batch.starts, batch.palettes, batch.moves))
         targets = np.array(indices)
         for name, array in self._ahead.items():
-            values = getattr(layouts, name)
+            values = fields[name]
             array[targets] = values.reshape(len(envs), refill, *values.shape[1:])
         for position, (index, env) in enumerate(zip(indices, envs, strict=True)):
             env.keep(batch, position * refill, (position + 1) * refill)
@@ -105,6 +128,7 @@ class KrazyWorldVecEnv(TaskVecEnv):
         # A sub-env whose fixed task is loaded needs no Python work; others take their next task.
         todo = indices[~self._fixed_loaded[indices]].tolist()
         if todo:
+            self._dirty[todo] = True
             envs, sources, loaded = self.envs, self._ahead_source, self._loaded
             ahead: list[int] = []
             slots: list[int] = []
@@ -152,18 +176,21 @@ class KrazyWorldVecEnv(TaskVecEnv):
                 loaded[index] = None
                 others.append((index, env._task))
             if ahead:
-                targets, where = np.array(ahead), (np.array(ahead), np.array(slots))
+                targets = np.array(ahead)
+                rows = targets * self.refill + np.array(slots)  # one flat row index: cheaper than two
                 for name, array in self._ahead.items():
-                    self._slot_arrays[name][targets] = array[where]
+                    self._slot_arrays[name][targets] = array.reshape(-1, *array.shape[2:]).take(rows, axis=0)
             if others:
                 targets = np.array([index for index, _ in others])
-                layouts = compile_task_list([task for _, task in others])
+                fields = _fields(compile_task_list([task for _, task in others]))
                 for name, array in self._slot_arrays.items():
-                    array[targets] = getattr(layouts, name)
+                    array[targets] = fields[name]
         # take() gathers faster than fancy indexing does
-        self._tiles[:, indices] = self._init_tiles.take(indices, axis=1)
+        dirty = indices[self._dirty.take(indices)]
+        if len(dirty):
+            self._tiles[:, dirty] = self._init_tiles.take(dirty, axis=1)
+            self._dirty[dirty] = False
         self._state[:, indices] = self._initial.take(indices, axis=1)
-        self._has_key[indices] = False
 
     def _first_observations(self, indices: np.ndarray) -> np.ndarray:
         # An episode of a fixed task starts from the same state every time: its first observation is kept.
@@ -186,9 +213,13 @@ class KrazyWorldVecEnv(TaskVecEnv):
             self._energy,
             actions,
             self.energy_replenish,
+            self._runs,
             entered,
+            self._key_row,
         )
-        self._codes.reshape(-1)[result.consumed_at] = self._palette[result.consumed, Tile.NORMAL]
+        if len(result.consumed):
+            self._codes.reshape(-1)[result.consumed_at] = self._normal_codes.take(result.consumed)
+            self._dirty[result.consumed] = True
         self._visited |= result.visited
         np.add(self._goals, result.reward, out=self._goals, casting="unsafe")
         self._died = result.died
@@ -219,13 +250,13 @@ class KrazyWorldVecEnv(TaskVecEnv):
         }
 
     def _final_values(self, indices: np.ndarray, terminated: np.ndarray) -> list[Any]:
-        stats = np.empty((len(indices), 3))  # one row per episode, converted to Python floats in one call
-        stats[:, 0] = self._goals.take(indices)
-        stats[:, 1] = self._died.take(indices)
-        stats[:, 2] = visited_fraction(self._visited.take(indices), self._present.take(indices))
+        stats = np.empty((3, len(indices)))  # one row per statistic, converted to Python floats in one call
+        stats[0] = self._goals.take(indices)
+        stats[1] = self._died.take(indices)
+        stats[2] = visited_fraction(self._visited.take(indices), self._present.take(indices))
         return [
             {"goals": goals, "death_tile_deaths": deaths, "tile_types_visited": visited}
-            for goals, deaths, visited in stats.tolist()
+            for goals, deaths, visited in zip(*stats.tolist(), strict=True)
         ]
 
     def board(self, index: int) -> np.ndarray:
