@@ -16,6 +16,12 @@ it waited) and per wall-clock second. Runs alternate between the learners, ``--r
 are compared, in one process. ``--config experiment`` is the paper experiment's RL² configuration
 (32 envs x 256 steps, batch 2,048, LSTM 64, 2 epochs, on KrazyWorld-v0) as it was when the speed issue measured
 it; the experiment now runs RL2's own shape, 64 x 128 (``--rl2-shape 64 128`` gives RL2 that shape).
+
+``--evaluation`` times RL²'s evaluation instead: ``--trials-per-task`` trials of each of the env's 64 held-out
+tasks (the experiment's 10 by default) in 64 trial envs, by the previous loop (batches of 64 trials, each
+until its longest trial ends, with ``predict``) and by the current one (a queue of trials in the sub-envs,
+with the policy's fused step), alternating, CPU time. ``--checkpoint model.zip`` evaluates a trained RL2 or
+ERL2 (trial lengths depend on the policy); without it an untrained RL2 in the experiment's configuration.
 """
 
 from __future__ import annotations
@@ -30,10 +36,12 @@ import gymnasium as gym
 import torch as th
 from sb3_contrib import RecurrentPPO
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecEnvWrapper
 
 import krazy_gym  # noqa: F401  (registers the Krazy World ids)
 from sb3_meta.common.wrappers import TrialWrapper, make_trial_vec_env
-from sb3_meta.rl2.rl2 import RL2
+from sb3_meta.rl2.evaluation import EVAL_TRIAL_SEED, run_trials
+from sb3_meta.rl2.rl2 import ERL2, RL2
 
 LEARNERS = ("RecurrentPPO", "RL2 (old path)", "RL2")
 
@@ -194,6 +202,73 @@ def run_benchmark(
     return result
 
 
+def run_evaluation_benchmark(
+    env_id: str = "KrazyWorld-v0",
+    checkpoint: str | None = None,
+    algo: str = "rl2",
+    trials_per_task: int = 10,
+    repeats: int = 3,
+    n_envs: int = 64,
+    threads: int | None = 1,
+    seed: int = 0,
+    verbose: bool = True,
+) -> dict[str, Any]:
+    """CPU seconds of one evaluation (every held-out task, ``trials_per_task`` trials each) by the previous
+    loop and by the current one, alternating ``repeats`` times; the ratio of the medians. ``checkpoint`` is a
+    saved model of ``algo`` (``rl2`` or ``erl2``) trained on ``env_id``."""
+    if threads is not None:
+        th.set_num_threads(threads)
+    if checkpoint is not None:
+        model = (ERL2 if algo == "erl2" else RL2).load(checkpoint, env=env_id, device="cpu")
+    else:
+        model = RL2("MlpLstmPolicy", env_id, seed=seed, eval_freq=0, policy_kwargs=dict(lstm_hidden_size=64))
+    tasks = list(model.held_out_tasks()) * trials_per_task
+    venv = model._eval_env(n_envs)
+    seconds: dict[str, list[float]] = {"previous": [], "current": []}
+    steps: dict[str, int] = {}
+    for repeat in range(repeats):
+        for loop in ("previous", "current") if repeat % 2 == 0 else ("current", "previous"):
+            counted = _StepCounter(venv)
+            model._fast_paths = loop == "current"  # type: ignore[misc]  # the instance's, for this run
+            cpu = time.process_time()
+            run_trials(model, counted, tasks, seed=EVAL_TRIAL_SEED, queue=loop == "current")
+            seconds[loop].append(time.process_time() - cpu)
+            steps[loop] = counted.steps
+            if verbose:
+                print(f"run {repeat + 1}/{repeats}  {loop:<8} loop {seconds[loop][-1]:7.2f} CPU-s", flush=True)
+    del model._fast_paths  # back to the class's
+    medians = {loop: statistics.median(values) for loop, values in seconds.items()}
+    result = {
+        "seconds": seconds,
+        "medians": medians,
+        "speedup": medians["previous"] / medians["current"],
+        "vec_steps": steps,
+        "trials": len(tasks),
+    }
+    if verbose:
+        print(
+            f"\n{len(tasks)} trials in {n_envs} envs: previous loop {medians['previous']:.2f} CPU-s "
+            f"({steps['previous']} steps of the VecEnv), current {medians['current']:.2f} CPU-s "
+            f"({steps['current']} steps): {result['speedup']:.2f}x (ratio of medians)"
+        )
+    return result
+
+
+class _StepCounter(VecEnvWrapper):
+    """Counts the steps of the ``VecEnv`` it wraps (``set_next_task`` reaches the trial wrapper inside)."""
+
+    def __init__(self, venv: Any) -> None:
+        super().__init__(venv)
+        self.steps = 0
+
+    def reset(self) -> Any:
+        return self.venv.reset()
+
+    def step_wait(self) -> Any:
+        self.steps += 1
+        return self.venv.step_wait()
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument(
@@ -219,7 +294,15 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     )
     parser.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--evaluation", action="store_true", help="time the evaluation loop instead of learn()")
+    parser.add_argument("--checkpoint", help="with --evaluation: a saved model to evaluate")
+    parser.add_argument("--algo", choices=("rl2", "erl2"), default="rl2", help="with --checkpoint: its class")
+    parser.add_argument("--trials-per-task", type=int, default=10, help="with --evaluation: trials per task")
     args = parser.parse_args(argv)
+    if args.evaluation:
+        return run_evaluation_benchmark(
+            args.env, args.checkpoint, args.algo, args.trials_per_task, args.repeats, threads=args.threads or None
+        )
     settings: dict[str, Any] = dict(EXPERIMENT if args.config == "experiment" else STOCK)
     settings.setdefault("vec_env", "dummy")
     for name in ("timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "lstm_hidden_size", "critic", "vec_env"):

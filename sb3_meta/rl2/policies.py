@@ -203,17 +203,49 @@ class FastRecurrentPolicyMixin:
             states_vf = states_pi
         values = run_layers(policy.value_net, run_layers(policy.mlp_extractor.value_net, latent_vf))
         head = run_layers(policy.action_net, run_layers(policy.mlp_extractor.policy_net, latent_pi))
+        actions, log_prob = self._draw(head)
+        return actions, values, log_prob, RNNStates(states_pi, states_vf)
+
+    @th.no_grad()
+    def act_step(
+        self,
+        obs: Any,
+        states_pi: tuple[th.Tensor, th.Tensor],
+        episode_starts: th.Tensor | None,
+        deterministic: bool = False,
+    ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
+        """The actions of ``predict(obs, state, episode_start, deterministic)`` for one env step, fused as
+        :meth:`collect_step` (the actor's LSTM and head only, the same random draws), on tensors: the caller
+        keeps the actor's states between steps (``predict`` copies them to numpy and back at every step).
+        Only for :meth:`supports_fused_collection`.
+
+        :param states_pi: the actor LSTM's hidden and cell states, ``[n_layers, n_envs, hidden]`` each
+        :return: actions (as ``predict`` shapes them, before clipping) and the new states
+        """
+        policy = cast(RecurrentActorCriticPolicy, self)
+        pi_features = self._features(obs)[0]
+        if episode_starts is not None:
+            keep = (1.0 - episode_starts).view(1, -1, 1)
+            states_pi = (keep * states_pi[0], keep * states_pi[1])
+        latent_pi, states_pi = lstm_step(policy.lstm_actor, pi_features, states_pi)
+        head = run_layers(policy.action_net, run_layers(policy.mlp_extractor.policy_net, latent_pi))
+        return self._draw(head, deterministic)[0], states_pi
+
+    def _draw(self, head: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
+        """Actions from the action head's output as SB3's distribution objects draw them (``get_actions``),
+        and their log-probabilities."""
+        policy = cast(RecurrentActorCriticPolicy, self)
         if isinstance(policy.action_dist, CategoricalDistribution):
             logits = head - head.logsumexp(dim=-1, keepdim=True)
-            actions = th.multinomial(th.softmax(logits, dim=-1), 1, True)
+            probs = th.softmax(logits, dim=-1)
+            actions = probs.argmax(dim=-1, keepdim=True) if deterministic else th.multinomial(probs, 1, True)
             log_prob = logits.gather(-1, actions).squeeze(-1)
             actions = actions.squeeze(-1)
         else:
             std = th.ones_like(head) * policy.log_std.exp()
-            actions = head + th.empty_like(head).normal_() * std
+            actions = head if deterministic else head + th.empty_like(head).normal_() * std
             log_prob = (-((actions - head) ** 2) / (2 * std**2) - std.log() - _HALF_LOG_2PI).sum(dim=1)
-        actions = actions.reshape((-1, *policy.action_space.shape))  # type: ignore[misc]
-        return actions, values, log_prob, RNNStates(states_pi, states_vf)
+        return actions.reshape((-1, *policy.action_space.shape)), log_prob  # type: ignore[misc]
 
 
 class MlpLstmPolicy(FastRecurrentPolicyMixin, RecurrentActorCriticPolicy):

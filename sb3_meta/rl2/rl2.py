@@ -6,7 +6,6 @@ import warnings
 from collections.abc import Sequence
 from typing import Any, ClassVar, TypeVar, cast
 
-import numpy as np
 import torch as th
 from sb3_contrib import RecurrentPPO
 from sb3_contrib.common.recurrent.buffers import RecurrentRolloutBuffer
@@ -372,8 +371,9 @@ class RL2(CheckpointMixin, RecurrentPPO):
 
         :param tasks: the held-out tasks, one trial each
         :param deterministic: most likely actions instead of sampled ones (sampling is RL²'s exploration)
-        :param eval_env: a ``VecEnv`` of trial envs (no reward mask) to run the trials in, in chunks of its size;
-            by default built from the model's env id or callable, up to 64 sub-envs
+        :param eval_env: a ``VecEnv`` of trial envs (no reward mask) to run the trials in (as a queue, see
+            :func:`~sb3_meta.rl2.evaluation.run_trials`); by default built from the model's env id or callable,
+            up to 64 sub-envs
         :param seed: seed of the trial envs' own randomness (default
             :data:`~sb3_meta.rl2.evaluation.EVAL_TRIAL_SEED`, the same at every evaluation)
         """
@@ -382,15 +382,8 @@ class RL2(CheckpointMixin, RecurrentPPO):
             raise ValueError("evaluate_meta_policy needs at least one task")
         venv = eval_env if eval_env is not None else self._eval_env(min(len(tasks), MAX_EVAL_ENVS))
         seed = EVAL_TRIAL_SEED if seed is None else seed
-        returns, stats, successes = [], [], []
-        for start in range(0, len(tasks), venv.num_envs):
-            chunk_returns, chunk_stats, chunk_successes = run_trials(
-                self, venv, tasks[start : start + venv.num_envs], deterministic, seed
-            )
-            returns.append(chunk_returns)
-            stats += chunk_stats
-            successes.append(chunk_successes)
-        return trial_report(np.concatenate(returns), stats, self.explore_episodes, np.concatenate(successes))
+        returns, stats, successes = run_trials(self, venv, tasks, deterministic, seed)
+        return trial_report(returns, stats, self.explore_episodes, successes)
 
     def _set_loaded_env(self, env: Any) -> None:
         if not is_env_factory(env):

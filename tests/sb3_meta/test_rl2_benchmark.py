@@ -29,3 +29,13 @@ def test_the_old_path_is_sb3_contribs_buffer() -> None:
     old = _OldPathRL2("MlpLstmPolicy", venv, episodes_per_trial=2, explore_episodes=1, n_steps=8, eval_freq=0)
     assert not isinstance(old.rollout_buffer, PackedRecurrentRolloutBuffer)
     assert not old._packed_training()
+
+
+def test_evaluation_benchmark_runs_at_tiny_size(capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["--evaluation", "--env", "sb3_meta.common.envs.bandit:HiddenArmBandit-v0", "--trials-per-task", "1"]
+    argv += ["--repeats", "1", "--threads", "0"]
+    result = main(argv)
+    assert result["trials"] == 64 and set(result["seconds"]) == {"previous", "current"}
+    assert result["speedup"] == pytest.approx(result["medians"]["previous"] / result["medians"]["current"])
+    assert all(steps >= 5 for steps in result["vec_steps"].values())  # 5 episodes a trial, at least one step each
+    assert "ratio of medians" in capsys.readouterr().out

@@ -266,3 +266,39 @@ def test_fused_step_without_episode_starts_is_the_step_with_none_starting() -> N
         assert th.equal(got, want)
     assert th.equal(outputs[0][3].pi[0], outputs[1][3].pi[0]) and th.equal(outputs[0][3].vf[1], outputs[1][3].vf[1])
     assert not th.equal(outputs[0][3].pi[0][:, 1], outputs[2][3].pi[0][:, 1])  # a start does reset
+
+
+ACTION_SPACES = {
+    "discrete": spaces.Discrete(4),
+    "box": spaces.Box(-0.5, 0.5, (3,), np.float32),
+}
+
+
+@pytest.mark.parametrize("deterministic", [False, True], ids=["sampled", "deterministic"])
+@pytest.mark.parametrize("action_space", ACTION_SPACES.values(), ids=ACTION_SPACES.keys())
+def test_act_step_takes_predicts_actions(action_space: spaces.Space, deterministic: bool) -> None:
+    # Eight steps of 6 envs with episode starts, states kept as tensors against predict's numpy round trip.
+    policy = MlpLstmPolicy(spaces.Box(-1.0, 1.0, (5,), np.float32), action_space, lambda _: 1e-3, lstm_hidden_size=8)
+    if isinstance(action_space, spaces.Box):
+        with th.no_grad():
+            policy.log_std.copy_(th.tensor([-0.5, 0.0, 0.7]))  # wide enough that clipping matters
+    rng = np.random.default_rng(0)
+    states = (th.zeros(1, 6, 8), th.zeros(1, 6, 8))
+    stock_state = None
+    for step in range(8):
+        obs = rng.uniform(-1, 1, (6, 5)).astype(np.float32)
+        starts = np.ones(6, dtype=bool) if step == 0 else rng.random(6) < 0.3
+        th.manual_seed(step)
+        stock_actions, stock_state = policy.predict(obs, stock_state, starts, deterministic)
+        th.manual_seed(step)
+        start_flags = th.as_tensor(starts, dtype=th.float32)
+        actions, states = policy.act_step(th.as_tensor(obs), states, start_flags, deterministic)
+        got = actions.numpy()
+        if isinstance(action_space, spaces.Box):
+            assert (np.abs(got) > 0.5).any() or deterministic  # predict clips; the caller of act_step does
+            got = np.clip(got, action_space.low, action_space.high)
+            np.testing.assert_allclose(got, stock_actions, rtol=1e-5, atol=1e-6)
+        else:
+            np.testing.assert_array_equal(got, stock_actions)
+        for mine, theirs in zip(states, stock_state, strict=True):
+            np.testing.assert_allclose(mine.numpy(), theirs, rtol=1e-5, atol=1e-6)

@@ -280,3 +280,44 @@ def test_vec_trial_wrapper_on_subproc_vec_env_matches_dummy_vec_env(make_env: Ca
         venv.set_options([{"task": 4}, {"task": 9}])
     assert _assert_same_steps(reference, subproc, 30, 3, seed=3) > 2
     subproc.close()
+
+
+@pytest.mark.parametrize("episodes_per_trial", [1, 3])
+def test_set_next_task_fixes_the_next_trial_in_both_wrappers(episodes_per_trial: int) -> None:
+    # Queued at a trial's start (before the last episode draws) or during its last episode (replacing the draw).
+    def make_env() -> gym.Env:
+        return ScriptedTaskEnv(episode_length=2, reward_table=[[0.5, -1.0]], task_reward=1.0)
+
+    reference = DummyVecEnv([lambda: TrialWrapper(make_env(), episodes_per_trial) for _ in range(3)])
+    batched = VecTrialWrapper(DummyVecEnv([make_env for _ in range(3)]), episodes_per_trial)
+    reference.seed(4)
+    batched.seed(4)
+    _assert_equal_obs(reference.reset(), batched.reset())
+    queued: list[int | None] = [None, None, None]
+    trials, step_of_trial, n_trials = 0, np.zeros(3, dtype=int), np.zeros(3, dtype=int)
+    # sub-env 0 queues at its trials' first step, 1 at their last episode's first, 2 at every other trial's first
+    when = [0, 2 * episodes_per_trial - 2, 0]
+    drawn = 0
+    for step in range(60):
+        for i in range(3):
+            skip = i == 2 and n_trials[i] % 2 == 1
+            if queued[i] is None and not skip and step_of_trial[i] == when[i]:
+                queued[i] = 1000 + 10 * step + i
+                reference.env_method("set_next_task", queued[i], indices=[i])
+                batched.set_next_task(i, queued[i])
+        obs_r, rew_r, done_r, _ = reference.step(np.zeros(3, dtype=int))
+        obs_b, rew_b, done_b, _ = batched.step(np.zeros(3, dtype=int))
+        _assert_equal_obs(obs_r, obs_b)
+        np.testing.assert_array_equal(rew_r, rew_b)
+        np.testing.assert_array_equal(done_r, done_b)
+        step_of_trial += 1
+        for i in np.flatnonzero(done_r):
+            if queued[i] is not None:
+                assert obs_b[i][0] == queued[i] and batched.tasks[i] == queued[i]
+                trials += 1
+            else:
+                assert obs_b[i][0] < 1000  # nothing queued: a drawn task
+                drawn += 1
+            queued[i], step_of_trial[i] = None, 0
+            n_trials[i] += 1
+    assert trials >= 10 and drawn >= 2

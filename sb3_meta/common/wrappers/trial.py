@@ -81,7 +81,8 @@ class TrialWrapper(gym.Wrapper):
     trial's task is drawn when the last inner episode of a trial starts, which lets
     :class:`~sb3_meta.common.wrappers.VecTrialWrapper` (which must request it before the inner auto-reset)
     draw the same tasks in the same order. A ``reset(seed=...)`` first resets the inner env with that seed
-    (which seeds its task stream), then draws the trial's task.
+    (which seeds its task stream), then draws the trial's task. :meth:`set_next_task` fixes the next trial's
+    task instead (RL²'s evaluation queues its held-out tasks this way).
 
     :param env: an env of the task-distribution protocol (``sample_tasks`` and ``set_task``)
     :param episodes_per_trial: number of inner episodes per trial (paper: 5)
@@ -97,13 +98,24 @@ class TrialWrapper(gym.Wrapper):
         self.task: Any = None
         self._next_task: Any = None
         self._has_next_task = False
+        self._queued: tuple[bool, Any] = (False, None)
         self._episode_index = 0
         self._episode_return = 0.0
         self._episode_length = 0
         self._zero_action = np.zeros((1, self.inputs.action_dim), dtype=np.float32)
 
+    def set_next_task(self, task: Any) -> None:
+        """Play ``task`` in the trial after the current one, instead of a task drawn from the env's stream
+        (once; a ``reset(options={"task": ...})`` or a seeded reset before that trial starts drops it)."""
+        if self._has_next_task:  # already drawn (the current trial's last episode runs): replace it
+            self._next_task = task
+        else:
+            self._queued = (True, task)
+
     def _draw_next_task(self) -> None:
-        self._next_task = self.env.unwrapped.sample_tasks(1)[0]  # type: ignore[attr-defined]
+        queued, task = self._queued
+        self._queued = (False, None)
+        self._next_task = task if queued else self.env.unwrapped.sample_tasks(1)[0]  # type: ignore[attr-defined]
         self._has_next_task = True
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
@@ -113,9 +125,17 @@ class TrialWrapper(gym.Wrapper):
         if seed is not None:
             self.env.reset(seed=seed)
             self._has_next_task = False
+            self._queued = (False, None)
         if not has_task:
-            task = self._next_task if self._has_next_task else self.env.unwrapped.sample_tasks(1)[0]  # type: ignore[attr-defined]
+            queued, queued_task = self._queued
+            if self._has_next_task:
+                task = self._next_task
+            elif queued:
+                task = queued_task
+            else:
+                task = self.env.unwrapped.sample_tasks(1)[0]  # type: ignore[attr-defined]
         self._has_next_task = False
+        self._queued = (False, None)
         self.env.unwrapped.set_task(task)  # type: ignore[attr-defined]
         observation, info = self.env.reset(options=inner_options or None)
         self.task = task

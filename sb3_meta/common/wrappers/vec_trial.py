@@ -109,7 +109,8 @@ class VecTrialWrapper(VecEnvWrapper):
     (the sub-envs of a ``DummyVecEnv`` are put in a :class:`~sb3_meta.common.wrappers.TaskAtReset` in place;
     those of a ``SubprocVecEnv`` not so wrapped are reset once more at each trial's start, which may draw
     from their random streams and then departs from ``TrialWrapper``'s numbers). ``set_options([{"task":
-    task}, ...])`` fixes the tasks of the trials that the next ``reset()`` starts.
+    task}, ...])`` fixes the tasks of the trials that the next ``reset()`` starts, :meth:`set_next_task` the
+    task of one sub-env's next trial.
 
     :param venv: a ``VecEnv`` whose sub-envs follow the task-distribution protocol, with SB3's auto-reset
         (``terminal_observation`` and ``TimeLimit.truncated`` in ``info``)
@@ -126,6 +127,7 @@ class VecTrialWrapper(VecEnvWrapper):
         self.tasks: list[Any] = [None] * n
         self._next_tasks: list[Any] = [None] * n
         self._has_next_task = np.zeros(n, dtype=bool)
+        self._queued: list[tuple[bool, Any]] = [(False, None)] * n
         self._episode_index = np.zeros(n, dtype=np.int64)
         self._episode_returns = np.zeros(n, dtype=np.float64)
         self._episode_lengths = np.zeros(n, dtype=np.int64)
@@ -153,11 +155,22 @@ class VecTrialWrapper(VecEnvWrapper):
         self._trial_tasks = [(TASK_OPTION in opts, opts.get(TASK_OPTION)) for opts in per_env]
         self._inner_options = [{k: v for k, v in opts.items() if k != TASK_OPTION} for opts in per_env]
 
+    def set_next_task(self, index: int, task: Any) -> None:
+        """Play ``task`` in the trial of sub-env ``index`` after its current one, instead of a task drawn from
+        its stream (once; as :meth:`sb3_meta.common.wrappers.TrialWrapper.set_next_task`)."""
+        if self._has_next_task[index]:  # already drawn and requested (the last episode runs): replace it
+            self._next_tasks[index] = task
+            self.sub_env_tasks.request(index, task)
+        else:
+            self._queued[index] = (True, task)
+
     def _sample_task(self, index: int) -> Any:
         return self.venv.env_method("sample_tasks", 1, indices=[index])[0][0]
 
     def _draw_next_task(self, index: int) -> None:
-        self._next_tasks[index] = self._sample_task(index)
+        queued, task = self._queued[index]
+        self._queued[index] = (False, None)
+        self._next_tasks[index] = task if queued else self._sample_task(index)
         self._has_next_task[index] = True
         self.sub_env_tasks.request(index, self._next_tasks[index])
 
@@ -166,14 +179,22 @@ class VecTrialWrapper(VecEnvWrapper):
             # As TrialWrapper.reset(seed=...): the seeded inner reset seeds each sub-env's task stream.
             self.venv.reset()
             self._has_next_task[:] = False
+            self._queued = [(False, None)] * self.num_envs
             self._seeded = False
         for i in range(self.num_envs):
             has_task, task = self._trial_tasks[i]
             if not has_task:
-                task = self._next_tasks[i] if self._has_next_task[i] else self._sample_task(i)
+                queued, queued_task = self._queued[i]
+                if self._has_next_task[i]:
+                    task = self._next_tasks[i]
+                elif queued:
+                    task = queued_task
+                else:
+                    task = self._sample_task(i)
             self.sub_env_tasks.set_before_reset(i, task)
             self.tasks[i] = task
         self._has_next_task[:] = False
+        self._queued = [(False, None)] * self.num_envs
         self._trial_tasks = [(False, None)] * self.num_envs
         if any(self._inner_options):
             self.venv.set_options(self._inner_options)
@@ -287,20 +308,42 @@ def make_trial_vec_env(
     return VecMonitor(VecTrialWrapper(inner, episodes_per_trial))
 
 
-def trial_episodes_of(venv: VecEnv) -> int | None:
-    """``episodes_per_trial`` of a ``VecEnv`` of trial envs, or None if its sub-envs are not trial envs."""
+def _trial_layer(venv: VecEnv) -> VecEnv | None:
+    """The :class:`VecTrialWrapper` in the chain of ``venv``, else the ``VecEnv`` under its wrappers if every
+    sub-env is a ``TrialWrapper`` env, else None."""
     current: VecEnv = venv
     while isinstance(current, VecEnvWrapper):
         if isinstance(current, VecTrialWrapper):
-            return current.episodes_per_trial
+            return current
         current = current.venv
     try:
         wrapped = current.env_is_wrapped(TrialWrapper)
     except (AttributeError, NotImplementedError):
         return None
-    if not all(wrapped):
-        return None
-    return int(current.get_attr("episodes_per_trial", indices=[0])[0])
+    return current if all(wrapped) else None
+
+
+def trial_episodes_of(venv: VecEnv) -> int | None:
+    """``episodes_per_trial`` of a ``VecEnv`` of trial envs, or None if its sub-envs are not trial envs."""
+    layer = _trial_layer(venv)
+    if isinstance(layer, VecTrialWrapper):
+        return layer.episodes_per_trial
+    return None if layer is None else int(layer.get_attr("episodes_per_trial", indices=[0])[0])
+
+
+def next_task_setter(venv: VecEnv) -> Callable[[int, Any], None] | None:
+    """``set(index, task)``: the next trial of sub-env ``index`` plays ``task`` (``set_next_task``), for a
+    ``VecEnv`` of trial envs (a :class:`VecTrialWrapper` in its chain, or ``TrialWrapper`` sub-envs); None
+    for other envs."""
+    layer = _trial_layer(venv)
+    if layer is None or isinstance(layer, VecTrialWrapper):
+        return None if layer is None else layer.set_next_task
+    base = layer
+
+    def set_next_task(index: int, task: Any) -> None:
+        base.env_method("set_next_task", task, indices=[index])
+
+    return set_next_task
 
 
 def without_reward_mask(venv: VecEnv) -> VecEnv:
