@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -38,8 +39,10 @@ class MetaEvalReport:
     ``[n_tasks, episodes_per_trial]`` (``None`` in the MAML family). ``heuristics`` holds, on Krazy World, the
     paper's three metrics per task (means over the evaluated post-update / exploit episodes):
     ``tile_types_visited`` (fraction of the tile types present that the agent entered), ``death_tile_deaths``
-    (deaths on a death tile per episode) and ``goals`` (goals reached per episode); it is empty for envs that do
-    not report ``episode_stats``. ``success_rates`` (envs that report ``info["success"]``, such as Meta-World;
+    (deaths on a death tile per episode) and ``goals`` (goals reached per episode), NaN for a task none of
+    whose evaluated episodes ended (the MAML family's post-update batch can cut them all: Krazy World reports
+    the statistics at an episode's end), which the means over tasks and trials leave out; it is empty for envs
+    that do not report ``episode_stats``. ``success_rates`` (envs that report ``info["success"]``, such as Meta-World;
     ``None`` otherwise) is, per task, the fraction of the episodes after adaptation (post-update episodes, or a
     trial's exploit episodes) in which some step had ``info["success"]`` true. Every array is the mean over the
     ``trials_per_task`` trials (adaptations) of each task. :meth:`summary` gives the means over tasks that the
@@ -127,7 +130,7 @@ class MetaEvalReport:
         ``eval/`` and the experiment's CSV holds)."""
         before, after = float(self.before_returns.mean()), float(self.adapted_returns.mean())
         entries = {self.before_key: before, self.adapted_key: after, "gap": after - before}
-        entries.update({key: float(np.mean(values)) for key, values in self.heuristics.items()})
+        entries.update({key: float(_nanmean(values)) for key, values in self.heuristics.items()})
         if self.success_rates is not None:
             entries["success_rate"] = float(np.nanmean(self.success_rates))
         return entries
@@ -137,15 +140,25 @@ def heuristics_from_episode_stats(stats_per_task: Sequence[Sequence[dict[str, An
     """Average Krazy World's per-episode ``episode_stats`` over each task's episodes.
 
     :param stats_per_task: for each task, the ``info["episode_stats"]`` dicts of its evaluated episodes
-    :return: ``{key: float array [n_tasks]}`` for the keys of :data:`HEURISTIC_KEYS`, or ``{}`` when no
-        episode carried statistics (an env other than Krazy World)
+    :return: ``{key: float array [n_tasks]}`` for the keys of :data:`HEURISTIC_KEYS`, NaN for a task without
+        statistics (none of its episodes ended), or ``{}`` when no episode carried statistics (an env other than
+        Krazy World)
     """
-    if not stats_per_task or not all(stats_per_task):
+    if not any(stats_per_task):
         return {}
     return {
-        key: np.array([np.mean([float(stats[key]) for stats in episodes]) for episodes in stats_per_task])
+        key: np.array(
+            [np.mean([float(stats[key]) for stats in episodes]) if episodes else np.nan for episodes in stats_per_task]
+        )
         for key in HEURISTIC_KEYS
     }
+
+
+def _nanmean(values: np.ndarray, axis: int | None = None) -> np.ndarray:
+    """``np.nanmean`` that gives NaN for an all-NaN slice without a warning."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.asarray(np.nanmean(values, axis=axis))
 
 
 def random_agent_returns(
@@ -238,7 +251,7 @@ def _average_trials(report: MetaEvalReport, n_tasks: int, trials: int) -> MetaEv
         before_returns=mean(report.before_returns),
         adapted_returns=mean(report.adapted_returns),
         episode_returns=None if report.episode_returns is None else mean(report.episode_returns),
-        heuristics={key: mean(value) for key, value in report.heuristics.items()},
+        heuristics={key: _nanmean(value.reshape(n_tasks, trials), axis=1) for key, value in report.heuristics.items()},
         success_rates=None if report.success_rates is None else mean(report.success_rates),
     )
 

@@ -97,7 +97,7 @@ def evaluation_row(model: Any, tasks: Sequence[Any], report: MetaEvalReport | No
         row["untrained_return"] = float(report.untrained.adapted_returns.mean())
         row["meta_learning_gain"] = row["adapted_return"] - row["untrained_return"]
     for key in HEURISTIC_KEYS:
-        row[key] = float(np.mean(report.heuristics[key])) if key in report.heuristics else np.nan
+        row[key] = summary.get(key, np.nan)  # the mean over the tasks with statistics
     if "success_rate" in summary:  # an optional column (results.OPTIONAL_COLUMNS): Meta-World's metric
         row["success_rate"] = summary["success_rate"]
     return row

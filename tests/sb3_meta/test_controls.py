@@ -11,7 +11,13 @@ import torch as th
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
 
 from sb3_meta import MAML, RL2, evaluate_meta_policy
-from sb3_meta.common.evaluation import DEFAULT_TRIALS_PER_TASK, untrained_weights
+from sb3_meta.common.evaluation import (
+    DEFAULT_TRIALS_PER_TASK,
+    MetaEvalReport,
+    _average_trials,
+    heuristics_from_episode_stats,
+    untrained_weights,
+)
 from sb3_meta.experiments import BUDGETS, held_out_tasks
 
 ENV = "KrazyWorld-v0"
@@ -135,3 +141,18 @@ def test_the_experiments_rl2_critic_has_memory(budget: str) -> None:
                 _, value, _, states = policy(step[None], states, th.zeros(1))
         values.append(float(value))
     assert values[0] != pytest.approx(values[1], abs=1e-6)
+
+
+def test_a_task_without_finished_episodes_keeps_the_others_heuristics() -> None:
+    # The MAML family's post-update batch can cut every episode of a task (no episode_stats): that task's
+    # heuristics are NaN, the others' stay, and the means over tasks and over trials leave the NaN out.
+    stats = [[{"goals": 1.0, "death_tile_deaths": 0.0, "tile_types_visited": 0.5}], []]
+    heuristics = heuristics_from_episode_stats(stats)
+    assert heuristics["goals"][0] == 1.0 and np.isnan(heuristics["goals"][1])
+    assert heuristics_from_episode_stats([[], []]) == {}
+    report = MetaEvalReport("maml", np.zeros(4), np.ones(4), heuristics={"goals": np.array([1.0, np.nan, 3.0, np.nan])})
+    assert report.summary()["goals"] == 2.0
+    averaged = _average_trials(report, n_tasks=2, trials=2)  # task-major rows: task 0 = [1, nan], task 1 = [3, nan]
+    np.testing.assert_array_equal(averaged.heuristics["goals"], [1.0, 3.0])
+    all_cut = MetaEvalReport("maml", np.zeros(1), np.ones(1), heuristics={"goals": np.array([np.nan])})
+    assert np.isnan(all_cut.summary()["goals"])
