@@ -9,7 +9,10 @@ independent trials per held-out task (the same 64 tasks; MAML family: fresh pre-
 step per trial; RL² family: whole trials), and writes
 
 - ``final_task_returns.csv``: one row per (run, policy, task), the columns of ``task_returns.csv`` plus ``trials``;
-- ``final_evaluations.csv``: one row per run, the columns of ``evaluations.csv`` (means over the tasks).
+- ``final_evaluations.csv``: one row per run, the columns of ``evaluations.csv`` (means over the tasks);
+- ``final_summary.md``: per (env, algorithm) over the finished runs: the return after adaptation (mean ± std
+  over seeds), the untrained control's, the meta-learning gain with its stratified-bootstrap 95 % interval, the
+  interquartile means and, on Krazy World, the fraction of tile types visited (the README's tables come from it).
 
 :mod:`sb3_meta.experiments.verdicts` decides the final-score claims from these files where they exist. Runs
 already in them with the same ``--trials`` are skipped, so the command resumes; another ``--trials`` is refused.
@@ -22,8 +25,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from sb3_meta.common.evaluation import evaluate_meta_policy
 from sb3_meta.experiments.budgets import ALGORITHMS, FAMILIES
+from sb3_meta.experiments.experiment import _mean_std
+from sb3_meta.experiments.figures import LABELS
 from sb3_meta.experiments.protocol import (
     Log,
     _load_checkpoint,
@@ -41,9 +48,14 @@ from sb3_meta.experiments.results import (
     Row,
     append_row,
     append_rows,
+    atomic_write,
     read_json,
     read_rows,
 )
+from sb3_meta.experiments.statistics import iqm, paired_gain
+
+#: the table of the final evaluation (:func:`final_summary_markdown`)
+FINAL_SUMMARY_FILE = "final_summary.md"
 
 
 def finished_runs(out: Path) -> list[tuple[Path, dict[str, Any]]]:
@@ -100,6 +112,57 @@ def evaluate_finished_runs(out: Path, trials: int, log: Log = print) -> list[Row
     return read_rows(tasks_path, FINAL_TASK_COLUMNS)
 
 
+def final_summary_markdown(task_rows: Sequence[Row], evaluation_rows: Sequence[Row], reps: int = 2000) -> str:
+    """``final_summary.md``: one table row per (env, algorithm) of the final task rows, algorithms in the
+    figures' order; the gain is :func:`~sb3_meta.experiments.statistics.paired_gain` over (seed, task)."""
+    scores: dict[tuple[str, str], dict[int, dict[str, dict[int, float]]]] = {}
+    for row in task_rows:
+        run = scores.setdefault((row["env"], row["algo"]), {}).setdefault(int(row["seed"]), {})
+        run.setdefault(row["policy"], {})[int(row["task"])] = float(row["adapted_return"])
+    tiles = {(row["env"], row["algo"], int(row["seed"])): row["tile_types_visited"] for row in evaluation_rows}
+    trials = "/".join(str(n) for n in sorted({int(row["trials"]) for row in task_rows})) or "-"
+    lines = [
+        f"Final evaluation ({trials} trials per held-out task) of the last checkpoint of every finished run: return",
+        "after adaptation (MAML family: post-update; RL² family: exploit episodes), mean ± std over seeds; the",
+        "untrained control after the same adaptation; the meta-learning gain (mean over seed x task of the",
+        "difference, stratified-bootstrap 95 % interval); interquartile means over seed x task; on Krazy World the",
+        "fraction of tile types visited after adaptation (mean ± std over seeds).",
+        "",
+        "| env | algorithm | seeds | after adaptation | untrained control | meta-learning gain | IQM after / control "
+        "| tile types visited |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    order = {algo: index for index, algo in enumerate(LABELS)}
+    for env, algo in sorted(scores, key=lambda pair: (pair[0], order.get(pair[1], len(order)), pair[1])):
+        runs = scores[(env, algo)]
+        seeds = sorted(seed for seed, run in runs.items() if "trained" in run and "untrained" in run)
+        if not seeds:
+            continue
+        tasks = sorted(runs[seeds[0]]["trained"])
+        trained, control = (
+            np.array([[runs[seed][policy][task] for task in tasks] for seed in seeds])
+            for policy in ("trained", "untrained")
+        )
+        gain = paired_gain(trained, control, reps=reps)
+        visited = [tiles.get((env, algo, seed)) for seed in seeds]
+        shown = [float(value) for value in visited if value is not None and np.isfinite(value)]
+        lines.append(
+            f"| {env} | {LABELS.get(algo, algo)} | {len(seeds)} | {_mean_std(trained.mean(axis=1))} | "
+            f"{control.mean():.3f} | {gain} | {iqm(trained):.3f} / {iqm(control):.3f} | "
+            f"{_mean_std(shown) if len(shown) == len(seeds) else ''} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_final_summary(out: Path) -> Path:
+    """Write ``final_summary.md`` in ``out`` from its final evaluation files (atomically)."""
+    task_rows = read_rows(out / FINAL_TASKS_FILE, FINAL_TASK_COLUMNS)
+    text = final_summary_markdown(task_rows, read_rows(out / FINAL_EVALUATIONS_FILE, EVALUATION_COLUMNS))
+    path = out / FINAL_SUMMARY_FILE
+    atomic_write(path, lambda file: file.write(text))
+    return path
+
+
 def main(argv: Sequence[str] | None = None) -> list[Row]:
     parser = argparse.ArgumentParser(
         prog="python -m sb3_meta.experiments.final_evaluation",
@@ -115,7 +178,9 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
         parser.error("--trials must be at least 1")
 
     try:
-        return evaluate_finished_runs(args.out, args.trials)
+        rows = evaluate_finished_runs(args.out, args.trials)
+        write_final_summary(args.out)
+        return rows
     except ExperimentFileError as error:
         print(f"error: {error}")
         raise SystemExit(2) from None

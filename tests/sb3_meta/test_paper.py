@@ -229,6 +229,7 @@ def test_merged_files_cover_every_run_of_the_folder(tmp_path: Path) -> None:
 def test_final_evaluation_scores_every_finished_run_once(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from sb3_meta.experiments import final_evaluation
     from sb3_meta.experiments.results import FINAL_TASK_COLUMNS
+    from sb3_meta.experiments.statistics import paired_gain
 
     run_experiment(TINY, tmp_path, ENV, ["maml", "erl2"], log=lambda _: None)
     run_experiment(LONGER, tmp_path / "x", ENV, ["emaml"], max_evaluations=1, log=lambda _: None)  # unfinished
@@ -241,6 +242,14 @@ def test_final_evaluation_scores_every_finished_run_once(tmp_path: Path, capsys:
         mine = [r["adapted_return"] for r in rows if r["algo"] == row["algo"] and r["policy"] == "trained"]
         assert row["adapted_return"] == pytest.approx(sum(mine) / len(mine), abs=1e-5)
     assert read_rows(tmp_path / "final_task_returns.csv", FINAL_TASK_COLUMNS) == rows
+    table = (tmp_path / "final_summary.md").read_text()
+    for algo, label in (("maml", "MAML"), ("erl2", "E-RL²")):
+        trained, control = (
+            np.array([[r["adapted_return"] for r in rows if r["algo"] == algo and r["policy"] == policy]])
+            for policy in ("trained", "untrained")
+        )
+        line = next(line for line in table.splitlines() if f"| {label} | 1 |" in line)
+        assert f"| {trained.mean():.3f} | {control.mean():.3f} | {paired_gain(trained, control)} |" in line
     assert final_evaluation.main(["--out", str(tmp_path), "--trials", "2"]) == rows  # nothing evaluated twice
     assert len(read_rows(tmp_path / "final_evaluations.csv", EVALUATION_COLUMNS)) == 2
     with pytest.raises(SystemExit) as stop:
