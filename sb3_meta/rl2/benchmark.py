@@ -21,7 +21,7 @@ it; the experiment now runs RL2's own shape, 64 x 128 (``--rl2-shape 64 128`` gi
 tasks (the experiment's 10 by default) in 64 trial envs, by the previous loop (batches of 64 trials, each
 until its longest trial ends, with ``predict``) and by the current one (a queue of trials in the sub-envs,
 with the policy's fused step), alternating, CPU time. ``--checkpoint model.zip`` evaluates a trained RL2 or
-ERL2 (trial lengths depend on the policy); without it an untrained RL2 in the experiment's configuration.
+ERL2 (trial lengths depend on the policy); without it an untrained RL2 with an LSTM of 64.
 """
 
 from __future__ import annotations
