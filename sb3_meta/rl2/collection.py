@@ -22,10 +22,10 @@ if TYPE_CHECKING:
 def fused_collection_applies(model: RL2) -> bool:
     """Whether ``model`` collects with :func:`collect_rollouts_fused` (else sb3-contrib's collection): fast
     paths on, a policy whose :meth:`~sb3_meta.rl2.policies.FastRecurrentPolicyMixin.supports_fused_collection`
-    and no gSDE."""
+    and no gSDE. Any other recurrent SB3 model (stock ``RecurrentPPO``, without ``_fast_paths``): False."""
     policy = model.policy
     return (
-        model._fast_paths
+        bool(getattr(model, "_fast_paths", False))
         and isinstance(policy, FastRecurrentPolicyMixin)
         and policy.supports_fused_collection()
         and not model.use_sde

@@ -13,7 +13,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.evaluation import MetaEvalReport, heuristics_from_episode_stats
 from sb3_meta.common.wrappers.vec_trial import next_task_setter
-from sb3_meta.rl2.policies import FastRecurrentPolicyMixin
+from sb3_meta.rl2.collection import fused_collection_applies
 
 MAX_TRIAL_STEPS = 1_000_000
 #: seed of the trial envs' own randomness in an evaluation (the same at every evaluation, so that two models
@@ -28,12 +28,7 @@ class _Actor:
     def __init__(self, model: Any, n_envs: int, deterministic: bool) -> None:
         self.model, self.deterministic = model, deterministic
         policy = model.policy
-        self.fused = (
-            bool(getattr(model, "_fast_paths", False))
-            and isinstance(policy, FastRecurrentPolicyMixin)
-            and policy.supports_fused_collection()
-            and not getattr(model, "use_sde", False)
-        )
+        self.fused = fused_collection_applies(model)
         self.state: Any = None
         if self.fused:
             shape = (policy.lstm_actor.num_layers, n_envs, policy.lstm_actor.hidden_size)

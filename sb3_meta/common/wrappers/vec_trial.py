@@ -336,9 +336,11 @@ def next_task_setter(venv: VecEnv) -> Callable[[int, Any], None] | None:
     ``VecEnv`` of trial envs (a :class:`VecTrialWrapper` in its chain, or ``TrialWrapper`` sub-envs); None
     for other envs."""
     layer = _trial_layer(venv)
-    if layer is None or isinstance(layer, VecTrialWrapper):
-        return None if layer is None else layer.set_next_task
-    base = layer
+    if layer is None:
+        return None
+    if isinstance(layer, VecTrialWrapper):
+        return layer.set_next_task
+    base = layer  # a VecEnv of TrialWrapper envs
 
     def set_next_task(index: int, task: Any) -> None:
         base.env_method("set_next_task", task, indices=[index])
