@@ -97,8 +97,7 @@ class TrialWrapper(gym.Wrapper):
         self.observation_space = self.inputs.observation_space
         self.task: Any = None
         self._next_task: Any = None
-        self._has_next_task = False
-        self._queued: tuple[bool, Any] = (False, None)
+        self._has_next_task = False  # the next trial's task is known (drawn, or set by set_next_task)
         self._episode_index = 0
         self._episode_return = 0.0
         self._episode_length = 0
@@ -107,16 +106,13 @@ class TrialWrapper(gym.Wrapper):
     def set_next_task(self, task: Any) -> None:
         """Play ``task`` in the trial after the current one, instead of a task drawn from the env's stream
         (once; a ``reset(options={"task": ...})`` or a seeded reset before that trial starts drops it)."""
-        if self._has_next_task:  # already drawn (the current trial's last episode runs): replace it
-            self._next_task = task
-        else:
-            self._queued = (True, task)
+        self._next_task, self._has_next_task = task, True
 
     def _draw_next_task(self) -> None:
-        queued, task = self._queued
-        self._queued = (False, None)
-        self._next_task = task if queued else self.env.unwrapped.sample_tasks(1)[0]  # type: ignore[attr-defined]
-        self._has_next_task = True
+        """Draw the next trial's task from the env's stream, unless it is already known."""
+        if not self._has_next_task:
+            self._next_task = self.env.unwrapped.sample_tasks(1)[0]  # type: ignore[attr-defined]
+            self._has_next_task = True
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         inner_options = dict(options or {})
@@ -125,17 +121,10 @@ class TrialWrapper(gym.Wrapper):
         if seed is not None:
             self.env.reset(seed=seed)
             self._has_next_task = False
-            self._queued = (False, None)
         if not has_task:
-            queued, queued_task = self._queued
-            if self._has_next_task:
-                task = self._next_task
-            elif queued:
-                task = queued_task
-            else:
-                task = self.env.unwrapped.sample_tasks(1)[0]  # type: ignore[attr-defined]
+            self._draw_next_task()
+            task = self._next_task
         self._has_next_task = False
-        self._queued = (False, None)
         self.env.unwrapped.set_task(task)  # type: ignore[attr-defined]
         observation, info = self.env.reset(options=inner_options or None)
         self.task = task

@@ -126,8 +126,7 @@ class VecTrialWrapper(VecEnvWrapper):
         n = self.num_envs
         self.tasks: list[Any] = [None] * n
         self._next_tasks: list[Any] = [None] * n
-        self._has_next_task = np.zeros(n, dtype=bool)
-        self._queued: list[tuple[bool, Any]] = [(False, None)] * n
+        self._has_next_task = np.zeros(n, dtype=bool)  # the next trial's task is known (drawn or set)
         self._episode_index = np.zeros(n, dtype=np.int64)
         self._episode_returns = np.zeros(n, dtype=np.float64)
         self._episode_lengths = np.zeros(n, dtype=np.int64)
@@ -158,43 +157,36 @@ class VecTrialWrapper(VecEnvWrapper):
     def set_next_task(self, index: int, task: Any) -> None:
         """Play ``task`` in the trial of sub-env ``index`` after its current one, instead of a task drawn from
         its stream (once; as :meth:`sb3_meta.common.wrappers.TrialWrapper.set_next_task`)."""
-        if self._has_next_task[index]:  # already drawn and requested (the last episode runs): replace it
-            self._next_tasks[index] = task
+        self._next_tasks[index], self._has_next_task[index] = task, True
+        if self._episode_index[index] == self.episodes_per_trial - 1:  # the last episode runs: requested already
             self.sub_env_tasks.request(index, task)
-        else:
-            self._queued[index] = (True, task)
 
     def _sample_task(self, index: int) -> Any:
         return self.venv.env_method("sample_tasks", 1, indices=[index])[0][0]
 
+    def _next_task(self, index: int) -> Any:
+        """The next trial's task of sub-env ``index``, drawn from its stream unless it is already known."""
+        if not self._has_next_task[index]:
+            self._next_tasks[index], self._has_next_task[index] = self._sample_task(index), True
+        return self._next_tasks[index]
+
     def _draw_next_task(self, index: int) -> None:
-        queued, task = self._queued[index]
-        self._queued[index] = (False, None)
-        self._next_tasks[index] = task if queued else self._sample_task(index)
-        self._has_next_task[index] = True
-        self.sub_env_tasks.request(index, self._next_tasks[index])
+        """At the start of a trial's last episode: ask the sub-env for the next trial's task."""
+        self.sub_env_tasks.request(index, self._next_task(index))
 
     def reset(self) -> VecEnvObs:
         if self._seeded:
             # As TrialWrapper.reset(seed=...): the seeded inner reset seeds each sub-env's task stream.
             self.venv.reset()
             self._has_next_task[:] = False
-            self._queued = [(False, None)] * self.num_envs
             self._seeded = False
         for i in range(self.num_envs):
             has_task, task = self._trial_tasks[i]
             if not has_task:
-                queued, queued_task = self._queued[i]
-                if self._has_next_task[i]:
-                    task = self._next_tasks[i]
-                elif queued:
-                    task = queued_task
-                else:
-                    task = self._sample_task(i)
+                task = self._next_task(i)
             self.sub_env_tasks.set_before_reset(i, task)
             self.tasks[i] = task
         self._has_next_task[:] = False
-        self._queued = [(False, None)] * self.num_envs
         self._trial_tasks = [(False, None)] * self.num_envs
         if any(self._inner_options):
             self.venv.set_options(self._inner_options)
