@@ -29,6 +29,7 @@ from sb3_meta.experiments.results import (
 from sb3_meta.experiments.statistics import (
     interval_estimate,
     iqm,
+    mean_std,
     paired_gain,
     probability_of_improvement,
 )
@@ -255,15 +256,12 @@ def final_rows(rows: Sequence[Row]) -> dict[tuple[str, str], list[Row]]:
     return grouped
 
 
-def _mean_std(values: Sequence[float]) -> str:
-    array = np.asarray(values, dtype=float)
-    return f"{array.mean():.3f} ± {array.std():.3f}" if len(array) > 1 else f"{array.mean():.3f}"
-
-
 def final_score_matrices(task_rows: Sequence[Row]) -> dict[tuple[str, str], dict[str, np.ndarray]]:
     """Per (env, algorithm), the score matrices ``[seeds, tasks]`` of the runs' last evaluation: ``trained``
-    (return after adaptation) and ``untrained`` (the control's; row ``i`` belongs to the same run as row ``i``
-    of ``trained``). Runs without a control, or whose tasks differ from the others', are left out."""
+    (return after adaptation) and ``untrained`` (the control's, at its own last evaluation: a run evaluates it
+    at its evaluation 0 only, the final evaluation beside the trained policy; row ``i`` belongs to the same run
+    as row ``i`` of ``trained``), and ``seeds`` (those runs' seeds). Runs without a control, or whose tasks differ from
+    the others', are left out."""
     runs: dict[tuple[str, str, int], dict[tuple[str, int], dict[int, float]]] = {}
     for row in task_rows:
         if row["policy"] in ("trained", "untrained"):
@@ -271,13 +269,15 @@ def final_score_matrices(task_rows: Sequence[Row]) -> dict[tuple[str, str], dict
             evaluation = runs.setdefault(key, {}).setdefault((row["policy"], int(row["evaluation"])), {})
             evaluation[int(row["task"])] = float(row["adapted_return"])
     grouped: dict[tuple[str, str], dict[str, list[dict[int, float]]]] = {}
-    for (env, algo, _), evaluations in sorted(runs.items()):
-        trained = [index for policy, index in evaluations if policy == "trained"]
-        if not trained or ("untrained", 0) not in evaluations:
+    seeds: dict[tuple[str, str], list[int]] = {}
+    for (env, algo, seed), evaluations in sorted(runs.items()):
+        last = {policy: max(i for p, i in evaluations if p == policy) for policy, _ in evaluations}
+        if set(last) != {"trained", "untrained"}:
             continue
         group = grouped.setdefault((env, algo), {"trained": [], "untrained": []})
-        group["trained"].append(evaluations[("trained", max(trained))])
-        group["untrained"].append(evaluations[("untrained", 0)])
+        for policy, index in last.items():
+            group[policy].append(evaluations[(policy, index)])
+        seeds.setdefault((env, algo), []).append(seed)
     matrices: dict[tuple[str, str], dict[str, np.ndarray]] = {}
     for pair, group in grouped.items():
         tasks = sorted(group["trained"][0])
@@ -286,6 +286,7 @@ def final_score_matrices(task_rows: Sequence[Row]) -> dict[tuple[str, str], dict
                 policy: np.array([[scores[task] for task in tasks] for scores in per_run])
                 for policy, per_run in group.items()
             }
+            matrices[pair]["seeds"] = np.array(seeds[pair])
     return matrices
 
 
@@ -378,8 +379,8 @@ def summary_markdown(
             steps = int(np.mean([r["env_steps"] for r in finals]))
             lines.append(
                 f"| {env} | {LABELS.get(algo, algo)} | {len(finals)} | {steps:,} | "
-                f"{_mean_std([r['adapted_return'] for r in finals])} | {_mean_std(before)} | "
-                f"{_mean_std([r['gap'] for r in finals])} | {_mean_std([r['untrained_return'] for r in finals])} |"
+                f"{mean_std([r['adapted_return'] for r in finals])} | {mean_std(before)} | "
+                f"{mean_std([r['gap'] for r in finals])} | {mean_std([r['untrained_return'] for r in finals])} |"
             )
         if env in random:
             value = f"{random[env]['return_mean']:.3f}"

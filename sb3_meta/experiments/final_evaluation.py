@@ -29,7 +29,7 @@ import numpy as np
 
 from sb3_meta.common.evaluation import evaluate_meta_policy
 from sb3_meta.experiments.budgets import ALGORITHMS, FAMILIES
-from sb3_meta.experiments.experiment import _mean_std
+from sb3_meta.experiments.experiment import final_score_matrices
 from sb3_meta.experiments.figures import LABELS
 from sb3_meta.experiments.protocol import (
     Log,
@@ -52,7 +52,7 @@ from sb3_meta.experiments.results import (
     read_json,
     read_rows,
 )
-from sb3_meta.experiments.statistics import iqm, paired_gain
+from sb3_meta.experiments.statistics import iqm, mean_std, paired_gain
 
 #: the table of the final evaluation (:func:`final_summary_markdown`)
 FINAL_SUMMARY_FILE = "final_summary.md"
@@ -115,10 +115,7 @@ def evaluate_finished_runs(out: Path, trials: int, log: Log = print) -> list[Row
 def final_summary_markdown(task_rows: Sequence[Row], evaluation_rows: Sequence[Row], reps: int = 2000) -> str:
     """``final_summary.md``: one table row per (env, algorithm) of the final task rows, algorithms in the
     figures' order; the gain is :func:`~sb3_meta.experiments.statistics.paired_gain` over (seed, task)."""
-    scores: dict[tuple[str, str], dict[int, dict[str, dict[int, float]]]] = {}
-    for row in task_rows:
-        run = scores.setdefault((row["env"], row["algo"]), {}).setdefault(int(row["seed"]), {})
-        run.setdefault(row["policy"], {})[int(row["task"])] = float(row["adapted_return"])
+    matrices = final_score_matrices(task_rows)
     tiles = {(row["env"], row["algo"], int(row["seed"])): row["tile_types_visited"] for row in evaluation_rows}
     trials = "/".join(str(n) for n in sorted({int(row["trials"]) for row in task_rows})) or "-"
     lines = [
@@ -133,23 +130,16 @@ def final_summary_markdown(task_rows: Sequence[Row], evaluation_rows: Sequence[R
         "|---|---|---|---|---|---|---|---|",
     ]
     order = {algo: index for index, algo in enumerate(LABELS)}
-    for env, algo in sorted(scores, key=lambda pair: (pair[0], order.get(pair[1], len(order)), pair[1])):
-        runs = scores[(env, algo)]
-        seeds = sorted(seed for seed, run in runs.items() if "trained" in run and "untrained" in run)
-        if not seeds:
-            continue
-        tasks = sorted(runs[seeds[0]]["trained"])
-        trained, control = (
-            np.array([[runs[seed][policy][task] for task in tasks] for seed in seeds])
-            for policy in ("trained", "untrained")
-        )
+    for env, algo in sorted(matrices, key=lambda pair: (pair[0], order.get(pair[1], len(order)), pair[1])):
+        matrix = matrices[(env, algo)]
+        trained, control, seeds = matrix["trained"], matrix["untrained"], matrix["seeds"].tolist()
         gain = paired_gain(trained, control, reps=reps)
         visited = [tiles.get((env, algo, seed)) for seed in seeds]
         shown = [float(value) for value in visited if value is not None and np.isfinite(value)]
         lines.append(
-            f"| {env} | {LABELS.get(algo, algo)} | {len(seeds)} | {_mean_std(trained.mean(axis=1))} | "
+            f"| {env} | {LABELS.get(algo, algo)} | {len(seeds)} | {mean_std(trained.mean(axis=1))} | "
             f"{control.mean():.3f} | {gain} | {iqm(trained):.3f} / {iqm(control):.3f} | "
-            f"{_mean_std(shown) if len(shown) == len(seeds) else ''} |"
+            f"{mean_std(shown) if len(shown) == len(seeds) else ''} |"
         )
     return "\n".join(lines) + "\n"
 

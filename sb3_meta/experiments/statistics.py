@@ -30,6 +30,12 @@ def _matrix(scores: np.ndarray | list[list[float]], name: str = "scores") -> np.
     return array
 
 
+def mean_std(values: object) -> str:
+    """``values`` as ``"mean ± std"`` (3 decimals; the mean alone for one value), as the reports print them."""
+    array = np.asarray(values, dtype=float).reshape(-1)
+    return f"{array.mean():.3f} ± {array.std():.3f}" if len(array) > 1 else f"{array.mean():.3f}"
+
+
 def iqm(scores: np.ndarray) -> float:
     """Interquartile mean of every score of the matrix: the mean of the middle 50 % after dropping the lowest
     and highest ``floor(n / 4)`` (as ``scipy.stats.trim_mean(scores, 0.25, axis=None)``)."""
