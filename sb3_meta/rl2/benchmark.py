@@ -222,7 +222,7 @@ def run_evaluation_benchmark(
         model = (ERL2 if algo == "erl2" else RL2).load(checkpoint, env=env_id, device="cpu")
     else:
         model = RL2("MlpLstmPolicy", env_id, seed=seed, eval_freq=0, policy_kwargs=dict(lstm_hidden_size=64))
-    tasks = list(model.held_out_tasks()) * trials_per_task
+    tasks = [task for task in model.held_out_tasks() for _ in range(trials_per_task)]  # evaluate_meta_policy's order
     venv = model._eval_env(n_envs)
     seconds: dict[str, list[float]] = {"previous": [], "current": []}
     steps: dict[str, int] = {}
