@@ -71,14 +71,14 @@ def main(argv: Sequence[str] | None = None) -> ExperimentResult:
         parser.error("--workers must be at least 1")
     if args.max_evaluations is not None and args.max_evaluations < 1:
         parser.error("--max-evaluations must be at least 1")
+    budget = suite.budgets[args.budget]
     try:
-        overrides = parse_overrides(args.hyperparams, algos)
+        overrides = parse_overrides(args.hyperparams, algos, budget)
     except ValueError as error:
         parser.error(str(error))
     missing = suite.missing_extra()
     if missing:
         parser.error(f"suite {args.suite} needs the {suite.extra!r} package: {missing}")
-    budget = suite.budgets[args.budget]
     try:
         common: dict[str, Any] = {
             "envs": {env: env for env in envs},

@@ -7,6 +7,7 @@ size of everything so that the test suite can run it.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -69,9 +70,10 @@ class Budget:
             return {"n_tasks": self.n_train_tasks, "eval_freq": 0, **self.maml, **own}
         return {"n_envs": self.n_train_tasks, "eval_freq": None, **self.rl2, **own}
 
-    def meta_iteration_steps(self, algo: str) -> int:
-        """Env steps of one meta-iteration (one meta-update) of ``algo`` under this budget."""
-        hyper = self.hyperparameters(algo)
+    def meta_iteration_steps(self, algo: str, overrides: Mapping[str, Any] | None = None) -> int:
+        """Env steps of one meta-iteration (one meta-update) of ``algo`` under this budget, with ``overrides``
+        replacing its constructor arguments."""
+        hyper = {**self.hyperparameters(algo), **(overrides or {})}
         if FAMILIES[algo] == "maml":
             envs_per_task = hyper.get("envs_per_task") or hyper.get("pre_update_episodes") or 4
             per_task = hyper.get("n_steps_per_task", 500) // envs_per_task * envs_per_task

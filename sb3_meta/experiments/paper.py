@@ -18,7 +18,7 @@ from typing import Any
 
 import yaml
 
-from sb3_meta.experiments.budgets import ALGORITHMS, BUDGETS, PAPER_ALGORITHMS, PAPER_ENVS
+from sb3_meta.experiments.budgets import ALGORITHMS, BUDGETS, PAPER_ALGORITHMS, PAPER_ENVS, Budget
 from sb3_meta.experiments.experiment import ExperimentResult, experiment_runs, report_experiment, run_experiment
 from sb3_meta.experiments.hyperparameters import DEFAULT_RANGES
 from sb3_meta.experiments.results import ExperimentFileError
@@ -44,7 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="KEY:VALUE",
         help="constructor arguments that replace the budget's in every run, as in rl-zoo3 (e.g. "
-        "exploration_weight:1.0 for a λ sweep); recorded in each run.json, use a separate --out per setting",
+        "exploration_weight:1.0 for a λ sweep); recorded in each run.json, use a separate --out per setting; "
+        "those that size a meta-iteration only as another shape of the same size (n_envs:256 n_steps:32 for RL²)",
     )
     parser.add_argument(
         "--max-evaluations",
@@ -87,14 +88,19 @@ SCHEDULE_KEYS = (
 )
 
 
-def parse_overrides(items: Sequence[str], algos: Sequence[str]) -> dict[str, Any]:
-    """``KEY:VALUE`` items as constructor arguments (values read as YAML scalars), checked against ``algos``."""
+def parse_overrides(items: Sequence[str], algos: Sequence[str], budget: Budget | None = None) -> dict[str, Any]:
+    """``KEY:VALUE`` items as constructor arguments (values read as YAML scalars), checked against ``algos``.
+
+    An argument of :data:`SCHEDULE_KEYS` is accepted only with ``budget`` and only where the env steps of one
+    meta-iteration stay the budget's for every algorithm (e.g. ``n_envs:256 n_steps:32`` for RL²'s 64 x 128):
+    the schedule of evaluations and checkpoints is built from them.
+    """
     overrides: dict[str, Any] = {}
     for item in items:
         key, sep, text = item.partition(":")
         if not sep or not key:
             raise ValueError(f"--hyperparams {item!r}: write KEY:VALUE, e.g. exploration_weight:1.0")
-        if key in SCHEDULE_KEYS:
+        if key in SCHEDULE_KEYS and budget is None:
             raise ValueError(f"--hyperparams {key}: it sets the budget's schedule; choose another --budget instead")
         for algo in algos:
             if key not in inspect.signature(ALGORITHMS[algo]).parameters:
@@ -102,6 +108,15 @@ def parse_overrides(items: Sequence[str], algos: Sequence[str]) -> dict[str, Any
                     f"--hyperparams {key}: not an argument of {ALGORITHMS[algo].__name__} (--algos {algo})"
                 )
         overrides[key] = yaml.safe_load(text)
+    keys = [key for key in overrides if key in SCHEDULE_KEYS]
+    for algo in algos if budget is not None and keys else ():
+        assert budget is not None
+        own, changed = budget.meta_iteration_steps(algo), budget.meta_iteration_steps(algo, overrides)
+        if changed != own:
+            raise ValueError(
+                f"--hyperparams {' '.join(keys)}: {changed:,} env steps per meta-iteration of {algo} instead of "
+                f"the budget's {own:,}, which sets its schedule; keep the product or choose another --budget"
+            )
     return overrides
 
 
@@ -154,7 +169,7 @@ def main(argv: Sequence[str] | None = None) -> ExperimentResult:
     if args.report_only and args.sample_hyperparameters is not None:
         parser.error("--report-only: the repetitions' reports are written by every run of --sample-hyperparameters")
     try:
-        overrides = parse_overrides(args.hyperparams, args.algos)
+        overrides = parse_overrides(args.hyperparams, args.algos, BUDGETS[args.budget])
     except ValueError as error:
         parser.error(str(error))
     import krazy_gym  # noqa: F401  (registers the ids)

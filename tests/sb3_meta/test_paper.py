@@ -200,13 +200,26 @@ def test_hyperparams_override_reaches_the_model_and_binds_the_run(
         main(argv)
     assert stop.value.code == 2 and "differing: hyperparameters" in capsys.readouterr().err
     for bad, message in [
-        (["n_tasks:4"], "sets the budget's schedule"),
+        (["n_tasks:4"], "sets its schedule"),
         (["exploration_weight"], "write KEY:VALUE"),
         (["no_such_argument:1"], "not an argument of EMAML"),
     ]:
         with pytest.raises(SystemExit):
             main([*argv, "--hyperparams", *bad])
         assert message in capsys.readouterr().err
+
+
+def test_a_schedule_argument_may_only_reshape_a_meta_iteration() -> None:
+    from sb3_meta.experiments.paper import parse_overrides
+
+    full = BUDGETS["full"]  # RL²: 64 envs x 128 steps
+    assert parse_overrides(["n_envs:256", "n_steps:32"], ["rl2", "erl2"], full) == {"n_envs": 256, "n_steps": 32}
+    with pytest.raises(ValueError, match="16,384 env steps per meta-iteration of rl2 instead of the budget's 8,192"):
+        parse_overrides(["n_envs:128"], ["rl2"], full)
+    with pytest.raises(ValueError, match="sets the budget's schedule"):  # no budget to compare with
+        parse_overrides(["n_envs:256", "n_steps:32"], ["rl2"])
+    with pytest.raises(ValueError, match="of maml instead"):  # the MAML family's meta-iteration is not RL²'s
+        parse_overrides(["n_steps_per_task:250"], ["maml"], full)
 
 
 def test_merged_files_cover_every_run_of_the_folder(tmp_path: Path) -> None:
