@@ -1,0 +1,35 @@
+"""The rollout-shape learning check's table: RL² at 256 x 32 (this folder) against the experiment's 64 x 128 runs
+(``results/paper``, ``results/paper_maze_full``), exploit return at the same evaluations, same seeds.
+Run from the repository root: ``python results/rl2_shape_check/compare.py``."""
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+RUNS = {"256 x 32": Path("results/rl2_shape_check/256x32/runs")}
+BASE = {"KrazyWorld-v0": Path("results/paper/runs"), "KrazyMaze-v0": Path("results/paper_maze_full/runs")}
+
+
+def curve(folder: Path, column: str = "exploit_return") -> dict[int, float]:
+    with open(folder / "evaluations.csv") as file:
+        return {int(row["env_steps"]): float(row[column]) for row in csv.DictReader(file)}
+
+
+for env, base in BASE.items():
+    seeds = sorted(int(p.name.split("_")[1]) for p in (RUNS["256 x 32"] / env / "rl2").glob("seed_*"))
+    print(f"\n{env}, seeds {seeds}: exploit return, mean over evaluations 1..last (then the last evaluation)")
+    print("| seed | steps | untrained control | 64 x 128 | 256 x 32 | 256 x 32 - 64 x 128 |\n|---|---|---|---|---|---|")
+    diffs = []
+    for seed in seeds:
+        new = curve(RUNS["256 x 32"] / env / "rl2" / f"seed_{seed}")
+        old = curve(base / env / "rl2" / f"seed_{seed}")
+        control = curve(RUNS["256 x 32"] / env / "rl2" / f"seed_{seed}", "untrained_return")[0]
+        steps = sorted(new)[1:]
+        a, b = np.mean([old[s] for s in steps]), np.mean([new[s] for s in steps])
+        diffs.append(b - a)
+        print(
+            f"| {seed} | {steps[-1]:,} | {control:.3f} | {a:.3f} ({old[steps[-1]]:.3f}) | {b:.3f} ({new[steps[-1]]:.3f}) "
+            f"| {b - a:+.3f} |"
+        )
+    print(f"mean difference {np.mean(diffs):+.3f} over {len(diffs)} seeds (min {min(diffs):+.3f})")
