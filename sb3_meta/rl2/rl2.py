@@ -63,8 +63,10 @@ class RL2(CheckpointMixin, RecurrentPPO):
     (``shared_lstm=True``; its value loss does not train the LSTM), as the value of a step of a trial depends
     on what the trial has revealed so far; a critic LSTM of its own (``enable_critic_lstm=True``) doubles the
     LSTM cost. The rollout shape (64 envs x 128 steps, minibatches of 2,048 steps) was chosen by measurement
-    and a learning check (see the package README, "Speed"); 4 epochs is a middle value of the paper's 1–20
-    meta gradient steps (not tuned).
+    and a learning check (see the package README, "Speed"). With krazy_gym's batched envs, ``n_envs=256,
+    n_steps=32`` runs about 1.3x faster and learned no worse on Krazy World and Krazy Maze
+    (``results/rl2_shape_check``). It is not the default, because 256 per-env Python envs (MuJoCo, Meta-World)
+    mostly cost memory. 4 epochs is a middle value of the paper's 1–20 meta gradient steps (not tuned).
 
     Training runs two fast paths, both tested equal to sb3-contrib's (:mod:`sb3_meta.rl2.policies`): the
     updates see the real steps only (:class:`~sb3_meta.rl2.buffers.PackedRecurrentRolloutBuffer`, no padding),
