@@ -28,8 +28,7 @@ for env, base in BASE.items():
         steps = sorted(new)[1:]
         a, b = np.mean([old[s] for s in steps]), np.mean([new[s] for s in steps])
         diffs.append(b - a)
-        print(
-            f"| {seed} | {steps[-1]:,} | {control:.3f} | {a:.3f} ({old[steps[-1]]:.3f}) | {b:.3f} ({new[steps[-1]]:.3f}) "
-            f"| {b - a:+.3f} |"
-        )
+        last = steps[-1]
+        cells = [f"{seed}", f"{last:,}", f"{control:.3f}", f"{a:.3f} ({old[last]:.3f})", f"{b:.3f} ({new[last]:.3f})"]
+        print("| " + " | ".join(cells) + f" | {b - a:+.3f} |")
     print(f"mean difference {np.mean(diffs):+.3f} over {len(diffs)} seeds (min {min(diffs):+.3f})")
