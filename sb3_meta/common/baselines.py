@@ -108,27 +108,44 @@ class LinearFeatureBaseline:
 
     def fit(self, features: th.Tensor, returns: th.Tensor) -> th.Tensor:
         """Ridge weights ``[n_tasks, n_features]`` (float64) from ``[n_tasks, batch, n_features]`` features and
-        ``[n_tasks, batch]`` returns; the normal equations are formed in float32 and solved in float64."""
+        ``[n_tasks, batch]`` returns.
+
+        With at least as many steps as features, the normal equations ``(FᵀF + λI) w = Fᵀy`` are formed in float32
+        and solved in float64. With fewer steps than features (a Krazy World batch of 128 steps has 193 features,
+        a maze's 419), the same ridge solution comes from the ``[batch, batch]`` system:
+        ``w = Fᵀ (FFᵀ + λI)⁻¹ y``, formed and solved in float64. That is 7x faster on a maze batch, and closer
+        to the exact ridge weights: float32 normal equations of one-hot features, whose groups sum to the
+        constant feature, are ill-conditioned (``tests/sb3_meta/test_baselines.py``).
+        """
+        if features.shape[1] < features.shape[2]:
+            return self._fit_dual(features.double(), returns.double())
         gram = (features.transpose(1, 2) @ features).double()
         target = (features.transpose(1, 2) @ returns.float().unsqueeze(-1)).double()
-        return self._solve(gram, target)
+        scale = gram.diagonal(dim1=1, dim2=2).mean(dim=1)
+        return self._solve(gram, target, scale).squeeze(-1)
 
-    def _solve(self, gram: th.Tensor, target: th.Tensor) -> th.Tensor:
-        # (The normal matrix is ill-conditioned on one-hot observations, whose groups sum to the constant feature:
-        # the products are kept exactly as they are, a different float32 summation moves the weights ~0.2 %.)
-        eye = th.eye(gram.shape[-1], dtype=gram.dtype, device=gram.device)
-        scale = gram.diagonal(dim1=1, dim2=2).mean(dim=1).clamp(min=1.0).reshape(-1, 1, 1)
+    def _fit_dual(self, features: th.Tensor, returns: th.Tensor) -> th.Tensor:
+        kernel = features @ features.transpose(1, 2)
+        scale = kernel.diagonal(dim1=1, dim2=2).sum(dim=1) / features.shape[2]  # mean diagonal of FᵀF
+        dual = self._solve(kernel, returns.unsqueeze(-1), scale)
+        return (features.transpose(1, 2) @ dual).squeeze(-1)
+
+    def _solve(self, matrix: th.Tensor, target: th.Tensor, scale: th.Tensor) -> th.Tensor:
+        """``(matrix + reg · scale · I)⁻¹ target``, per task, with ``reg`` raised tenfold (up to 6 times) while the
+        factorisation fails or gives non-finite values; zeros if it never succeeds."""
+        eye = th.eye(matrix.shape[-1], dtype=matrix.dtype, device=matrix.device)
+        scale = scale.clamp(min=1.0).reshape(-1, 1, 1)
         reg = self.reg_coeff
-        # The regularised normal matrix is symmetric positive definite: Cholesky, which is also immune to a
-        # oneMKL fault that breaks torch's batched LU solve after `torch.set_num_threads` changes (torch 2.13).
+        # The regularised matrix is symmetric positive definite: Cholesky, which is also immune to a oneMKL
+        # fault that breaks torch's batched LU solve after `torch.set_num_threads` changes (torch 2.13).
         for _ in range(6):
-            factor, info = th.linalg.cholesky_ex(gram + reg * scale * eye)
+            factor, info = th.linalg.cholesky_ex(matrix + reg * scale * eye)
             if not bool(info.any()):
-                weights = th.cholesky_solve(target, factor).squeeze(-1)
-                if th.isfinite(weights).all():
-                    return weights
+                solution = th.cholesky_solve(target, factor)
+                if th.isfinite(solution).all():
+                    return solution
             reg *= 10.0
-        return th.zeros_like(target.squeeze(-1))
+        return th.zeros_like(target)
 
     @staticmethod
     def predict_grouped(

@@ -21,6 +21,35 @@ def test_fit_matches_a_direct_ridge_solve_and_predicts_linear_targets():
     assert th.allclose(baseline.predict(features, weights), returns, atol=1e-3)
 
 
+def _one_hot_features(baseline: LinearFeatureBaseline, n_tasks: int, steps: int, generator: th.Generator) -> th.Tensor:
+    """A maze-like batch: 7 one-hot entries among 415 per step, the episode's time step cycling over 16."""
+    obs = th.zeros(n_tasks, steps, 415)
+    for _ in range(7):
+        obs.scatter_(2, th.randint(0, 413, (n_tasks, steps, 1), generator=generator), 1.0)
+    return baseline.features(obs, th.arange(steps).remainder(16).float().expand(n_tasks, steps))
+
+
+def test_fewer_steps_than_features_give_the_exact_ridge_weights():
+    # w = Fᵀ(FFᵀ + λI)⁻¹y is the ridge solution (FᵀF + λI)⁻¹Fᵀy; in float64 it matches a float64 solve of the
+    # normal equations, which float32 normal equations of one-hot features (the other path) miss by ~3e-2.
+    generator = th.Generator().manual_seed(3)
+    baseline = LinearFeatureBaseline()
+    features = _one_hot_features(baseline, 4, 128, generator)
+    returns = th.randn(4, 128, generator=generator)
+    assert features.shape[1] < features.shape[2]
+    weights = baseline.fit(features, returns)
+    f, y = features.double(), returns.double()
+    gram = f.transpose(1, 2) @ f
+    scale = gram.diagonal(dim1=1, dim2=2).mean(dim=1).reshape(-1, 1, 1)
+    exact = th.linalg.solve(
+        gram + baseline.reg_coeff * scale * th.eye(f.shape[2], dtype=th.float64), f.transpose(1, 2) @ y.unsqueeze(-1)
+    )
+    assert (weights - exact.squeeze(-1)).abs().max() < 1e-8
+    held_out = _one_hot_features(baseline, 4, 128, generator).double()  # values off the fitted rows agree too
+    difference = held_out @ weights.unsqueeze(-1) - held_out @ exact
+    assert difference.abs().max() < 1e-8
+
+
 def test_fit_survives_a_thread_count_change():
     # torch 2.13's batched LU solve fails ("Pivots given to lu_solve...") after set_num_threads(1) then (2); run
     # in a fresh process so that the toggle cannot touch the rest of the session.
