@@ -7,6 +7,8 @@ Nothing here is differentiable on purpose: advantages are constants for the poli
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 import torch as th
 
@@ -81,6 +83,10 @@ class LinearFeatureBaseline:
     :param max_squared_features: above this observation size the squared observation is left out
     """
 
+    #: solve through the ``[steps, steps]`` system when a batch has fewer steps than features (False: always the
+    #: normal equations, the code before it; ``python -m sb3_meta.maml.benchmark --regimes baseline`` times both)
+    kernel_form: ClassVar[bool] = True
+
     def __init__(self, reg_coeff: float = 1e-5, max_obs_features: int = 512, max_squared_features: int = 64) -> None:
         self.reg_coeff = reg_coeff
         self.max_obs_features = max_obs_features
@@ -117,7 +123,7 @@ class LinearFeatureBaseline:
         to the exact ridge weights: float32 normal equations of one-hot features, whose groups sum to the
         constant feature, are ill-conditioned (``tests/sb3_meta/test_baselines.py``).
         """
-        if features.shape[1] < features.shape[2]:
+        if self.kernel_form and features.shape[1] < features.shape[2]:
             return self._fit_dual(features.double(), returns.double())
         gram = (features.transpose(1, 2) @ features).double()
         target = (features.transpose(1, 2) @ returns.float().unsqueeze(-1)).double()

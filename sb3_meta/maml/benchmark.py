@@ -1,10 +1,11 @@
-"""Meta-training speed: EMAML against SB3's PPO on the same env, and the README's code with and without a thread
-setting, each measured in one run.
+"""Meta-training speed: EMAML against SB3's PPO on the same env, MAML with the linear baseline's two fits, and the
+README's code with and without a thread setting, each measured in one run.
 
-    python -m sb3_meta.maml.benchmark                      # both regimes, once
+    python -m sb3_meta.maml.benchmark                      # every regime, once
     python -m sb3_meta.maml.benchmark --repeats 3          # medians of three runs of each
     python -m sb3_meta.maml.benchmark --regimes ppo        # only EMAML vs PPO
     python -m sb3_meta.maml.benchmark --regimes ppo --ppo-n-steps 256 --ppo-batch-size 64   # PPO's rollout 8x shorter
+    python -m sb3_meta.maml.benchmark --regimes baseline --repeats 3   # the linear baseline's fit, before and after
 
 ``ppo``: EMAML on KrazyWorld-v0 (32 tasks x 500 steps, 1 inner step) against PPO with SB3's default
 hyperparameters and ``MlpPolicy`` on the same batched env with the same number of parallel envs
@@ -13,6 +14,12 @@ EMAML's env steps count pre- and post-update sampling, as ``num_timesteps`` does
 the timed meta-iterations (one warm-up iteration is not timed); PPO's rate is ``num_timesteps`` over the whole
 ``learn()``. Rates are given per wall-clock second and per CPU-second of the process (less sensitive to other
 jobs on a shared machine); the ratio is reported for both.
+
+``baseline``: MAML at the paper experiment's full-budget settings (32 tasks x 8 episodes of 128 steps, pre and
+post) on each of ``--baseline-envs``, with the linear baseline's fit as it is (the ``[steps, steps]`` system for
+batches with fewer steps than features) and through the normal equations (``LinearFeatureBaseline.kernel_form``
+off, the code before), alternating ``--repeats`` times, ``--iterations`` timed meta-iterations each; env steps per
+CPU-second, medians and their ratio.
 
 ``threads``: the root README's code block (EMAML and ERL2 on KrazyWorld-v0: ``learn``, ``held_out_tasks``,
 ``adapt``, ``estimate_meta_gradient``, ``evaluate_meta_policy``), at ``--readme-timesteps`` env steps per
@@ -34,9 +41,11 @@ import torch as th
 from stable_baselines3 import PPO
 from stable_baselines3.common.logger import KVWriter, Logger
 
+from sb3_meta.common.baselines import LinearFeatureBaseline
 from sb3_meta.common.env_util import make_task_vec_env
 from sb3_meta.common.threads import torch_threads
 from sb3_meta.maml.emaml import EMAML
+from sb3_meta.maml.maml import MAML
 from sb3_meta.maml.training import TIMED_SECTIONS
 
 SPLIT = TIMED_SECTIONS
@@ -146,6 +155,44 @@ def time_readme_block(timesteps: int, one_thread: bool) -> float:
     return float(lines[-1].split()[1])
 
 
+def time_maml_paper_budget(env_id: str, iterations: int, seed: int, kernel_form: bool, threads: int | None) -> float:
+    """Env steps per CPU-second of MAML at the paper experiment's full-budget settings on ``env_id``, with
+    :attr:`LinearFeatureBaseline.kernel_form` set to ``kernel_form`` for the run (restored afterwards)."""
+    from sb3_meta.experiments.budgets import BUDGETS  # the experiment's settings (imports every algorithm)
+
+    budget = BUDGETS["full"]
+    steps = budget.meta_iteration_steps("maml")
+    previous = LinearFeatureBaseline.kernel_form
+    LinearFeatureBaseline.kernel_form = kernel_form
+    try:
+        model = MAML("MlpPolicy", env_id, seed=seed, n_threads=threads, **budget.hyperparameters("maml"))
+        model.learn(steps)  # warm-up, not timed
+        cpu = time.process_time()
+        model.learn(iterations * steps, reset_num_timesteps=False)
+        return iterations * steps / (time.process_time() - cpu)
+    finally:
+        LinearFeatureBaseline.kernel_form = previous
+
+
+def _baseline_regime(args: argparse.Namespace) -> dict[str, Any]:
+    result: dict[str, Any] = {}
+    for env_id in args.baseline_envs:
+        rates: dict[str, list[float]] = {"normal equations": [], "as is": []}
+        for repeat in range(args.repeats):
+            for variant in ("normal equations", "as is") if repeat % 2 == 0 else ("as is", "normal equations"):
+                rate = time_maml_paper_budget(env_id, args.iterations, args.seed, variant == "as is", args.threads)
+                rates[variant].append(rate)
+                print(f"  {env_id} MAML, baseline fit {variant:<16} run {repeat + 1}: {rate:,.0f} env steps per CPU-s")
+        medians = {variant: statistics.median(values) for variant, values in rates.items()}
+        ratio = medians["as is"] / medians["normal equations"]
+        print(
+            f"{env_id}: MAML at the paper's full-budget settings, median {medians['as is']:,.0f} env steps per "
+            f"CPU-s with the fit as is, {medians['normal equations']:,.0f} with the normal equations: {ratio:.2f}x"
+        )
+        result[env_id] = {"rates": rates, "medians": medians, "ratio": ratio}
+    return result
+
+
 def _ppo_regime(args: argparse.Namespace) -> dict[str, Any]:
     n_envs = args.n_tasks * args.envs_per_task
     print(
@@ -223,7 +270,12 @@ def _threads_regime(args: argparse.Namespace) -> dict[str, Any]:
 
 def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--regimes", nargs="+", choices=["ppo", "threads"], default=["ppo", "threads"])
+    parser.add_argument(
+        "--regimes", nargs="+", choices=["ppo", "baseline", "threads"], default=["ppo", "baseline", "threads"]
+    )
+    parser.add_argument(
+        "--baseline-envs", nargs="+", default=["KrazyWorld-v0", "KrazyMaze-v0"], help="env ids of the baseline regime"
+    )
     parser.add_argument("--env", default="KrazyWorld-v0")
     parser.add_argument("--n-tasks", type=int, default=32)
     parser.add_argument("--n-steps-per-task", type=int, default=500)
@@ -251,6 +303,8 @@ def run(argv: Sequence[str] | None = None) -> dict[str, Any]:
     result: dict[str, Any] = {}
     if "ppo" in args.regimes:
         result.update(_ppo_regime(args))
+    if "baseline" in args.regimes:
+        result["baseline"] = _baseline_regime(args)
     if "threads" in args.regimes:
         result["threads"] = _threads_regime(args)
     return result

@@ -41,13 +41,19 @@ def test_fewer_steps_than_features_give_the_exact_ridge_weights():
     f, y = features.double(), returns.double()
     gram = f.transpose(1, 2) @ f
     scale = gram.diagonal(dim1=1, dim2=2).mean(dim=1).reshape(-1, 1, 1)
-    exact = th.linalg.solve(
-        gram + baseline.reg_coeff * scale * th.eye(f.shape[2], dtype=th.float64), f.transpose(1, 2) @ y.unsqueeze(-1)
-    )
+    ridge = gram + baseline.reg_coeff * scale * th.eye(f.shape[2], dtype=th.float64)
+    # Cholesky, not th.linalg.solve: torch 2.13's batched LU breaks after a thread-count change in the process
+    exact = th.cholesky_solve(f.transpose(1, 2) @ y.unsqueeze(-1), th.linalg.cholesky(ridge))
     assert (weights - exact.squeeze(-1)).abs().max() < 1e-8
     held_out = _one_hot_features(baseline, 4, 128, generator).double()  # values off the fitted rows agree too
     difference = held_out @ weights.unsqueeze(-1) - held_out @ exact
     assert difference.abs().max() < 1e-8
+    LinearFeatureBaseline.kernel_form = False  # the normal equations in float32, the code before
+    try:
+        normal = baseline.fit(features, returns)
+    finally:
+        LinearFeatureBaseline.kernel_form = True
+    assert (normal - exact.squeeze(-1)).abs().max() > 1e-3
 
 
 def test_fit_survives_a_thread_count_change():

@@ -23,6 +23,24 @@ def test_benchmark_runs_at_tiny_size(capsys: pytest.CaptureFixture[str]) -> None
     assert "ratio" in capsys.readouterr().out
 
 
+def test_baseline_regime_times_both_fits_and_restores_the_switch(monkeypatch: pytest.MonkeyPatch) -> None:
+    from sb3_meta.common.baselines import LinearFeatureBaseline
+
+    seen: list[bool] = []
+    fit = LinearFeatureBaseline.fit
+
+    def recording_fit(self, features, returns):  # type: ignore[no-untyped-def]
+        seen.append(self.kernel_form)
+        return fit(self, features, returns)
+
+    monkeypatch.setattr(LinearFeatureBaseline, "fit", recording_fit)
+    result = benchmark.run(["--regimes", "baseline", "--baseline-envs", "KrazyWorld-v0", "--iterations", "1"])
+    rates = result["baseline"]["KrazyWorld-v0"]["rates"]
+    assert len(rates["as is"]) == len(rates["normal equations"]) == 1 and min(min(rates.values())) > 0
+    assert set(seen) == {True, False}  # each variant's fits ran under its own setting
+    assert LinearFeatureBaseline.kernel_form is True
+
+
 def test_readme_block_runs_in_a_fresh_process_with_and_without_one_thread(monkeypatch: pytest.MonkeyPatch) -> None:
     # the real block takes minutes: a stand-in that fails unless the one-thread variant really has one thread
     monkeypatch.setattr(benchmark, "README_BLOCK", "import os\nif torch.get_num_threads() != 1: os._exit(3)\n")
