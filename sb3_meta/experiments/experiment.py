@@ -271,7 +271,9 @@ def final_score_matrices(task_rows: Sequence[Row]) -> dict[tuple[str, str], dict
     grouped: dict[tuple[str, str], dict[str, list[dict[int, float]]]] = {}
     seeds: dict[tuple[str, str], list[int]] = {}
     for (env, algo, seed), evaluations in sorted(runs.items()):
-        last = {policy: max(i for p, i in evaluations if p == policy) for policy, _ in evaluations}
+        last: dict[str, int] = {}  # each policy's last evaluation
+        for policy, index in evaluations:
+            last[policy] = max(index, last.get(policy, index))
         if set(last) != {"trained", "untrained"}:
             continue
         group = grouped.setdefault((env, algo), {"trained": [], "untrained": []})

@@ -109,14 +109,14 @@ def parse_overrides(items: Sequence[str], algos: Sequence[str], budget: Budget |
                 )
         overrides[key] = yaml.safe_load(text)
     keys = [key for key in overrides if key in SCHEDULE_KEYS]
-    for algo in algos if budget is not None and keys else ():
-        assert budget is not None
-        own, changed = budget.meta_iteration_steps(algo), budget.meta_iteration_steps(algo, overrides)
-        if changed != own:
-            raise ValueError(
-                f"--hyperparams {' '.join(keys)}: {changed:,} env steps per meta-iteration of {algo} instead of "
-                f"the budget's {own:,}, which sets its schedule; keep the product or choose another --budget"
-            )
+    if budget is not None and keys:
+        for algo in algos:
+            own, changed = budget.meta_iteration_steps(algo), budget.meta_iteration_steps(algo, overrides)
+            if changed != own:
+                raise ValueError(
+                    f"--hyperparams {' '.join(keys)}: {changed:,} env steps per meta-iteration of {algo} instead "
+                    f"of the budget's {own:,}, which sets its schedule; keep the product or choose another --budget"
+                )
     return overrides
 
 

@@ -29,7 +29,7 @@ def _one_hot_features(baseline: LinearFeatureBaseline, n_tasks: int, steps: int,
     return baseline.features(obs, th.arange(steps).remainder(16).float().expand(n_tasks, steps))
 
 
-def test_fewer_steps_than_features_give_the_exact_ridge_weights():
+def test_fewer_steps_than_features_give_the_exact_ridge_weights(monkeypatch: pytest.MonkeyPatch) -> None:
     # w = Fᵀ(FFᵀ + λI)⁻¹y is the ridge solution (FᵀF + λI)⁻¹Fᵀy; in float64 it matches a float64 solve of the
     # normal equations, which float32 normal equations of one-hot features (the other path) miss by ~3e-2.
     generator = th.Generator().manual_seed(3)
@@ -48,12 +48,8 @@ def test_fewer_steps_than_features_give_the_exact_ridge_weights():
     held_out = _one_hot_features(baseline, 4, 128, generator).double()  # values off the fitted rows agree too
     difference = held_out @ weights.unsqueeze(-1) - held_out @ exact
     assert difference.abs().max() < 1e-8
-    LinearFeatureBaseline.kernel_form = False  # the normal equations in float32, the code before
-    try:
-        normal = baseline.fit(features, returns)
-    finally:
-        LinearFeatureBaseline.kernel_form = True
-    assert (normal - exact.squeeze(-1)).abs().max() > 1e-3
+    monkeypatch.setattr(LinearFeatureBaseline, "kernel_form", False)  # the normal equations in float32, as before
+    assert (baseline.fit(features, returns) - exact.squeeze(-1)).abs().max() > 1e-3
 
 
 def test_fit_survives_a_thread_count_change():
