@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import partial
 from typing import Any, ClassVar
 
@@ -113,9 +114,13 @@ class EMAML(MAML):
           even ``n_tasks``; the MAML term then sees ``n_tasks / 2`` distinct tasks.
     :param term_statistics_freq: log the term's gradient statistics (``train/exploration_grad_ratio``,
         ``train/exploration_snr``, ``train/maml_term_snr``) every this many meta-iterations; 0: never. They
-        need per-task gradients of both terms, one more backward pass through the inner update: measured on
-        KrazyWorld-v0 at 32 tasks, objective and backward took 1.8× as long with them (167 against 92 ms, about
-        14% of a meta-iteration; ``"lvc"``, measured before: 2.9×, a second inner update)
+        need per-task gradients of both terms. The MAML term's are read from the meta loss's own backward pass
+        (the MAML term is the rest of the meta loss: the post-update surrogate with the entropy bonus and the
+        critic's loss), the E-term's take one shallow backward through the pre-update log-probabilities:
+        EMAML on KrazyWorld-v0 at 32 tasks × 500 steps ran 4% slower with them than without (93,387 against
+        97,733 env steps per CPU-second, medians of 3), where a separate pass for the MAML term cost 13%.
+        ``"lvc"`` also takes a second inner update and two backward passes through it (measured before:
+        objective and backward 2.9× as long)
     """
 
     _allows_exploration: ClassVar[bool] = True
@@ -250,13 +255,13 @@ class EMAML(MAML):
             surrogate = surrogate + exploration_weight * lvc_correction(log_probs, batch.advantages)
         return surrogate
 
-    def _exploration_term(self, terms: MetaTerms, diagnostics: bool) -> tuple[th.Tensor, dict[str, float]]:
+    def _exploration_term(self, terms: MetaTerms, diagnostics: bool, logs: dict[str, float]) -> th.Tensor:
         weight = terms.exploration_weight
-        logs = {"exploration_weight": weight}
+        logs["exploration_weight"] = weight
         rollout = terms.data.pre_update[0].rollout
         logs["pre_update_trajectories"] = pre_update_trajectories(rollout.dones, rollout.n_tasks).mean().item()
         if weight == 0:
-            return th.zeros_like(terms.maml_surrogates), logs
+            return th.zeros_like(terms.maml_surrogates)
         returns = terms.data.post_update.rollout.reward_per_step()
         same_task = self.exploration_baseline == "same_task"
         baselines = twin_values(returns) if same_task else leave_one_out_mean(returns)
@@ -275,26 +280,43 @@ class EMAML(MAML):
             logs["exploration_term"] = (weight * score).mean().item()
         iteration = self._n_updates // self.meta_steps
         if diagnostics and self.term_statistics_freq and iteration % self.term_statistics_freq == 0:
-            logs.update(self._term_statistics(terms, weight * score))
-        return term, logs
+            self._term_statistics(terms, weight * score, logs)
+        return term
 
-    def _term_statistics(self, terms: MetaTerms, weighted_score: th.Tensor) -> dict[str, float]:
+    def _term_statistics(self, terms: MetaTerms, weighted_score: th.Tensor, logs: dict[str, float]) -> None:
         """Per-task gradient contributions of the two terms (the gradient in task i's copy of θ; with twin tasks,
-        per pair), their norm ratio and signal-to-noise ratios over the meta-batch."""
+        per pair), their norm ratio and signal-to-noise ratios over the meta-batch, into ``logs``.
+
+        The MAML term's contributions are those of the rest of the meta loss (the post-update surrogate, the
+        entropy bonus and the critic's loss), read from the backward pass of the loss itself: the statistics
+        enter ``logs`` when the returned loss is backpropagated, and cost only the E-term's own (shallow)
+        backward. LVC's term lives in the inner step's curvature: it takes a second inner update and two
+        backward passes through it.
+        """
         start = list(terms.start.values())
 
-        def per_task(objective: th.Tensor) -> th.Tensor:
-            grads = th.autograd.grad(objective, start, retain_graph=True, allow_unused=True, materialize_grads=True)
-            return th.cat([g.reshape(g.shape[0], -1) for g in grads], dim=1).detach()
+        def flat(grads: Sequence[th.Tensor | None]) -> th.Tensor:
+            tensors = [th.zeros_like(s) if g is None else g for g, s in zip(grads, start, strict=True)]
+            return th.cat([g.reshape(g.shape[0], -1) for g in tensors], dim=1).detach()
 
-        maml = per_task(terms.maml_surrogates.sum())
+        def per_task(objective: th.Tensor) -> th.Tensor:
+            return flat(th.autograd.grad(objective, start, retain_graph=True, allow_unused=True))
+
         if self.exploration_estimator == "lvc":  # the term is the difference the added curvature makes
             params, *_ = self._adapted_chain(terms.start, terms.shared, terms.data.pre_update, 0.0)
             plain, _, _ = self._post_update_surrogate(params, terms.shared, terms.data.post_update)
-            plain_grads = per_task(plain.sum())
-            exploration, maml = maml - plain_grads, plain_grads
+            exploration = per_task(terms.maml_surrogates.sum()) - per_task(plain.sum())
         else:  # "dice" has the same gradient as "score"
             exploration = per_task(weighted_score.sum())
+        n_tasks = terms.maml_surrogates.numel()
+
+        def from_loss(loss_grads: Sequence[th.Tensor | None]) -> None:
+            # the loss is −mean over tasks of (MAML surrogate + E-term) plus task-averaged bonus and critic terms
+            logs.update(self._statistics_of(-n_tasks * flat(loss_grads) - exploration, exploration))
+
+        th.autograd.graph.register_multi_grad_hook(start, from_loss)
+
+    def _statistics_of(self, maml: th.Tensor, exploration: th.Tensor) -> dict[str, float]:
         if self.exploration_baseline == "same_task":  # twins are not independent: a pair is one contribution
             maml, exploration = (g.reshape(-1, 2, g.shape[1]).mean(1) for g in (maml, exploration))
         maml_norm = maml.mean(0).norm().item()

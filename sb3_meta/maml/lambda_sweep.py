@@ -51,7 +51,10 @@ def statistics_at_init(name: str, seed: int, batches: int, env_id: str) -> dict[
     for _ in range(batches):
         data = model._collect_meta_batch(model._require_env(), model._sample_training_tasks(), 1, model._generator)
         assert data is not None
-        rows.append(model._meta_objective(data)[1])
+        loss, logs = model._meta_objective(data)
+        loss.backward()  # the statistics arrive with the loss's backward pass
+        model.policy.optimizer.zero_grad()
+        rows.append(logs)
     keys = ("exploration_weight_abs", *STATISTICS)
     return {key: float(np.mean([row.get(key, math.nan) for row in rows])) for key in keys}
 

@@ -145,16 +145,17 @@ class MetaGradientMixin(MetaEnvMixin):
         """λ for the meta-batch of these pre-update batches; a hook (0 in MAML)."""
         return 0.0
 
-    def _exploration_term(self, terms: MetaTerms, diagnostics: bool) -> tuple[th.Tensor, dict[str, float]]:
-        """What the exploration term adds to the per-task meta surrogate, ``[n_tasks]``, and its logs; a hook,
-        zero in MAML (:class:`~sb3_meta.EMAML` puts the right term of Eq. 4 here)."""
-        return th.zeros_like(terms.maml_surrogates), {}
+    def _exploration_term(self, terms: MetaTerms, diagnostics: bool, logs: dict[str, float]) -> th.Tensor:
+        """What the exploration term adds to the per-task meta surrogate, ``[n_tasks]``, its logs written into
+        ``logs`` (some may arrive with the loss's backward pass); a hook, zero in MAML (:class:`~sb3_meta.EMAML`
+        puts the right term of Eq. 4 here)."""
+        return th.zeros_like(terms.maml_surrogates)
 
     def _meta_objective(self, data: MetaBatch, diagnostics: bool = True) -> tuple[th.Tensor, dict[str, float]]:
         """The meta loss whose negative gradient in θ is the meta-gradient estimate.
 
-        :param diagnostics: also log the gradient statistics of the exploration term (E-MAML; costs backward
-            passes)
+        :param diagnostics: also log the gradient statistics of the exploration term (E-MAML: they enter the
+            returned logs when the loss is backpropagated)
         """
         chain = self._take_inner_chain(data)
         if chain is None:
@@ -169,8 +170,7 @@ class MetaGradientMixin(MetaEnvMixin):
         logs["clip_fraction"] = clip_fraction.item()
         logs["inner_loss"] = float(np.mean(inner_losses))
         terms = MetaTerms(data, weight, start, shared, pre_log_probs, surrogates)
-        exploration, exploration_logs = self._exploration_term(terms, diagnostics)
-        logs.update(exploration_logs)
+        exploration = self._exploration_term(terms, diagnostics, logs)
         loss = -(surrogates + exploration).mean() - self.ent_coef * entropy
         if "value" in outputs:
             value_errors.append((outputs["value"] - post.returns).pow(2).mean())

@@ -16,6 +16,7 @@ from stable_baselines3.common.logger import configure
 
 from sb3_meta import EMAML, MAML
 from sb3_meta.common.envs.maml_tasks import PointNavigationEnv, TwoArmedBanditVecEnv
+from sb3_meta.maml import meta_gradient
 from sb3_meta.maml.exploration import pre_update_trajectories, signal_to_noise, twin_values
 from sb3_meta.maml.lambda_sweep import summarize
 
@@ -128,6 +129,65 @@ def test_logged_ratio_is_the_norm_of_the_term_over_the_maml_term(estimator: str)
     assert ratio > 0.01
     assert logs["exploration_grad_ratio"] == pytest.approx(ratio.item(), rel=1e-4)
     assert {"exploration_snr", "maml_term_snr"} <= set(logs)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"exploration_estimator": "score"},
+        {"exploration_estimator": "dice", "baseline": "critic", "vf_coef": 0.5},
+        {"exploration_estimator": "score", "exploration_baseline": "same_task", "baseline": "critic", "vf_coef": 0.5},
+    ],
+)
+def test_term_statistics_are_those_of_the_per_task_gradients_of_the_meta_loss(
+    monkeypatch: pytest.MonkeyPatch, options: dict[str, Any]
+) -> None:
+    """The MAML term's contributions are the rest of the meta loss (here with a large entropy bonus and, where
+    set, the critic's loss), the E-term's the difference λ makes: both per task, in task i's copy of θ."""
+    starts: list[dict[str, th.Tensor]] = []
+    stack = meta_gradient.stack_for_tasks
+
+    def recording_stack(params: dict[str, th.Tensor], n_tasks: int) -> dict[str, th.Tensor]:
+        starts.append(stack(params, n_tasks))
+        return starts[-1]
+
+    monkeypatch.setattr(meta_gradient, "stack_for_tasks", recording_stack)
+    model = EMAML(
+        "MlpPolicy", "KrazyWorld-v0", n_tasks=4, n_steps_per_task=200, ent_coef=0.1, eval_freq=0, seed=3, **options
+    )
+    data = model._collect_meta_batch(model._require_env(), model._sample_training_tasks(), 1, model._generator)
+    assert data is not None
+
+    def per_task_loss_gradient() -> tuple[th.Tensor, dict[str, float]]:
+        loss, logs = model._meta_objective(data)
+        start = list(starts[-1].values())
+        grads = th.autograd.grad(loss, start, allow_unused=True, materialize_grads=True)
+        return th.cat([g.reshape(g.shape[0], -1) for g in grads], dim=1), logs
+
+    model.exploration_weight = 1.0
+    with_term, logs = per_task_loss_gradient()
+    model.exploration_weight = 0.0
+    without, _ = per_task_loss_gradient()
+    maml, exploration = -4 * without, -4 * (with_term - without)
+    if options.get("exploration_baseline") == "same_task":
+        maml, exploration = (g.reshape(2, 2, -1).mean(1) for g in (maml, exploration))
+    assert exploration.abs().sum() > 0
+    # SNRs are in standard errors of the mean, √max(0, ·) of a difference: 1e-3 is float32 rounding near 0
+    assert logs["exploration_grad_ratio"] == pytest.approx(
+        (exploration.mean(0).norm() / maml.mean(0).norm()).item(), rel=1e-4
+    )
+    assert logs["exploration_snr"] == pytest.approx(signal_to_noise(exploration), rel=1e-4, abs=1e-3)
+    assert logs["maml_term_snr"] == pytest.approx(signal_to_noise(maml), rel=1e-4, abs=1e-3)
+
+
+def test_term_statistics_arrive_with_the_backward_pass() -> None:
+    model = EMAML("MlpPolicy", bandit_vec(), exploration_weight=1.0, seed=1, **TINY)
+    data = model._collect_meta_batch(model._require_env(), model._sample_training_tasks(), 1, model._generator)
+    assert data is not None
+    loss, logs = model._meta_objective(data)
+    assert "exploration_snr" not in logs
+    loss.backward()
+    assert {"exploration_grad_ratio", "exploration_snr", "maml_term_snr"} <= logs.keys()
 
 
 def test_learn_logs_the_term_statistics(tmp_path: Path) -> None:
