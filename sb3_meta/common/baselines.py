@@ -126,7 +126,9 @@ class LinearFeatureBaseline:
         if self.kernel_form and features.shape[1] < features.shape[2]:
             return self._fit_dual(features.double(), returns.double())
         gram = (features.transpose(1, 2) @ features).double()
-        target = (features.transpose(1, 2) @ returns.float().unsqueeze(-1)).double()
+        # Fᵀy as yᵀF: a row times the contiguous features (a batched matrix-vector product through the
+        # transposed features took 8x as long)
+        target = (returns.float().unsqueeze(1) @ features).transpose(1, 2).double()
         scale = gram.diagonal(dim1=1, dim2=2).mean(dim=1)
         return self._solve(gram, target, scale).squeeze(-1)
 
@@ -139,13 +141,14 @@ class LinearFeatureBaseline:
     def _solve(self, matrix: th.Tensor, target: th.Tensor, scale: th.Tensor) -> th.Tensor:
         """``(matrix + reg · scale · I)⁻¹ target``, per task, with ``reg`` raised tenfold (up to 6 times) while the
         factorisation fails or gives non-finite values; zeros if it never succeeds."""
-        eye = th.eye(matrix.shape[-1], dtype=matrix.dtype, device=matrix.device)
-        scale = scale.clamp(min=1.0).reshape(-1, 1, 1)
+        scale = scale.clamp(min=1.0).unsqueeze(-1)
         reg = self.reg_coeff
         # The regularised matrix is symmetric positive definite: Cholesky, which is also immune to a oneMKL
         # fault that breaks torch's batched LU solve after `torch.set_num_threads` changes (torch 2.13).
         for _ in range(6):
-            factor, info = th.linalg.cholesky_ex(matrix + reg * scale * eye)
+            regularised = matrix.clone()
+            regularised.diagonal(dim1=1, dim2=2).add_(reg * scale)
+            factor, info = th.linalg.cholesky_ex(regularised)
             if not bool(info.any()):
                 solution = th.cholesky_solve(target, factor)
                 if th.isfinite(solution).all():
