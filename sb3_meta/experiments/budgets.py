@@ -183,6 +183,6 @@ BUDGETS: dict[str, Budget] = {
         seeds=(0, 1, 2, 3, 4),
         maml=_MAML_PAPER,
         rl2=_RL2_PAPER,
-        description="the paper's scale, 25 M env steps per run, 5 seeds (about 9 h with --workers 2 on 2 cores)",
+        description="the paper's scale, 25 M env steps per run, 5 seeds (about 8 h with --workers 2 on 2 cores)",
     ),
 }
