@@ -267,9 +267,9 @@ class EMAML(MAML):
         baselines = twin_values(returns) if same_task else leave_one_out_mean(returns)
         # the size of the term's per-task weight |R̂_post − b| (the term's value averages out across tasks)
         logs["exploration_weight_abs"] = (returns - baselines).abs().mean().item()
-        score = task_exploration_surrogates(terms.pre_update_log_probs, returns, baselines)
+        weighted_score = weight * task_exploration_surrogates(terms.pre_update_log_probs, returns, baselines)
         if self.exploration_estimator == "score":
-            term = weight * score
+            term = weighted_score
         elif self.exploration_estimator == "dice":
             term = dice_exploration_surrogates(
                 terms.pre_update_log_probs, returns, baselines, terms.maml_surrogates, weight
@@ -277,10 +277,10 @@ class EMAML(MAML):
         else:  # "lvc": the term is in the inner step's curvature, nothing to add here
             term = th.zeros_like(terms.maml_surrogates)
         if self.exploration_estimator != "lvc":
-            logs["exploration_term"] = (weight * score).mean().item()
+            logs["exploration_term"] = weighted_score.mean().item()
         iteration = self._n_updates // self.meta_steps
         if diagnostics and self.term_statistics_freq and iteration % self.term_statistics_freq == 0:
-            self._term_statistics(terms, weight * score, logs)
+            self._term_statistics(terms, weighted_score, logs)
         return term
 
     def _term_statistics(self, terms: MetaTerms, weighted_score: th.Tensor, logs: dict[str, float]) -> None:

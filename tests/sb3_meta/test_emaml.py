@@ -168,9 +168,10 @@ def test_term_statistics_are_those_of_the_per_task_gradients_of_the_meta_loss(
     with_term, logs = per_task_loss_gradient()
     model.exploration_weight = 0.0
     without, _ = per_task_loss_gradient()
-    maml, exploration = -4 * without, -4 * (with_term - without)
+    n_tasks = model.n_tasks  # the loss is a mean over tasks: per-task contributions are n_tasks times its gradient
+    maml, exploration = -n_tasks * without, -n_tasks * (with_term - without)
     if options.get("exploration_baseline") == "same_task":
-        maml, exploration = (g.reshape(2, 2, -1).mean(1) for g in (maml, exploration))
+        maml, exploration = (g.reshape(n_tasks // 2, 2, -1).mean(1) for g in (maml, exploration))
     assert exploration.abs().sum() > 0
     # SNRs are in standard errors of the mean, √max(0, ·) of a difference: 1e-3 is float32 rounding near 0
     assert logs["exploration_grad_ratio"] == pytest.approx(

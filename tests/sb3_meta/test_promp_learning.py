@@ -4,6 +4,7 @@ policy, and the post-update policy must beat the untrained one after the same in
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from sb3_meta import ProMP, evaluate_meta_policy
@@ -35,7 +36,7 @@ def test_bandit_post_update_finds_the_good_arm() -> None:
         pre.append(report.pre_update_returns.mean())  # type: ignore[union-attr]
         post.append(report.post_update_returns.mean())  # type: ignore[union-attr]
         untrained.append(report.untrained.post_update_returns.mean())  # type: ignore[union-attr]
-    pre_mean, post_mean, untrained_mean = (sum(values) / 3 for values in (pre, post, untrained))
+    pre_mean, post_mean, untrained_mean = (np.mean(values) for values in (pre, post, untrained))
     assert post_mean > 0.9 and post_mean - pre_mean > 0.3 and post_mean > untrained_mean + 0.05, (pre, post, untrained)
 
 
