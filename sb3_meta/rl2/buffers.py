@@ -33,13 +33,17 @@ class SequenceLayout(NamedTuple):
     rows of the minibatch (plus one zero row, index ``n_rows``) into a time-major ``[max_length, n_seq]`` grid;
     ``segments`` are ``(t0, t1, alive)``: the LSTM runs time steps ``t0..t1-1`` on the first ``alive`` sorted
     sequences, carrying their state from the previous segment; ``out_index`` gives, for each row of the
-    minibatch, its position in the concatenated segment outputs.
+    minibatch, its position in the concatenated segment outputs. Without segments (the compiled LSTM,
+    :mod:`sb3_meta.rl2.native_lstm`): step ``t`` runs on the first ``step_alive[t]`` sorted sequences, and
+    ``step_rows`` lists the minibatch row of each of their steps, step after step (no padding).
     """
 
     pad_index: th.Tensor
     n_seq: int
     segments: tuple[tuple[int, int, int], ...]
     out_index: th.Tensor
+    step_alive: th.Tensor
+    step_rows: th.Tensor
 
 
 class PackedRolloutSamples(NamedTuple):
@@ -91,7 +95,12 @@ def sequence_layout(
         offsets[segment_of_row] + (step_of_row - starts[segment_of_row]) * widths[segment_of_row] + rank[seq_of_row]
     )
     layout = SequenceLayout(
-        th.as_tensor(pad_index.reshape(-1)), n_seq, tuple(segments), th.as_tensor(out_index, dtype=th.long)
+        th.as_tensor(pad_index.reshape(-1)),
+        n_seq,
+        tuple(segments),
+        th.as_tensor(out_index, dtype=th.long),
+        th.as_tensor(alive, dtype=th.long),
+        th.as_tensor(pad_index[pad_index < n_rows], dtype=th.long),  # time-major, the alive prefix of each step
     )
     return layout, order
 

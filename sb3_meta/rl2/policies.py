@@ -27,6 +27,7 @@ from stable_baselines3.common.distributions import CategoricalDistribution, Diag
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_meta.rl2 import native_lstm
 from sb3_meta.rl2.buffers import SequenceLayout
 
 
@@ -67,6 +68,8 @@ def lstm_over_layout(
     :param lstm: the LSTM module
     :return: ``[n_rows, hidden]``
     """
+    if native_lstm.applies(lstm, features, lstm_states):
+        return native_lstm.packed_lstm(lstm, features, lstm_states, layout.step_alive, layout.step_rows)
     padded = th.cat((features, features.new_zeros(1, features.shape[1])))[layout.pad_index]
     padded = padded.view(-1, layout.n_seq, features.shape[1])
     hidden, cell = lstm_states

@@ -16,6 +16,7 @@ from stable_baselines3.common.logger import configure
 
 from sb3_meta import RL2, TrialWrapper
 from sb3_meta.common.envs.bandit import HiddenArmBanditEnv
+from sb3_meta.rl2 import native_lstm
 from sb3_meta.rl2.buffers import PackedRecurrentRolloutBuffer, sequence_layout
 from sb3_meta.rl2.policies import MlpLstmPolicy, run_layers
 
@@ -107,8 +108,13 @@ def test_fused_step_samples_gaussian_actions_as_sb3() -> None:
         th.testing.assert_close(got_state[1], want_state[1], rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("kernel", ["oneDNN", "compiled"])
 @pytest.mark.parametrize("critic", CRITICS.values(), ids=CRITICS.keys())
-def test_packed_pass_equals_sb3_contrib_padded_pass(critic: dict[str, Any]) -> None:
+def test_packed_pass_equals_sb3_contrib_padded_pass(
+    critic: dict[str, Any], kernel: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(native_lstm, "enabled", kernel == "compiled")
+    assert native_lstm.available() == (kernel == "compiled")
     stock, fast = stock_and_fast(critic)
     same_rollout(stock, fast)
     np.random.seed(11)  # noqa: NPY002  (sb3-contrib's buffer draws from np.random)
@@ -132,9 +138,10 @@ def test_packed_pass_equals_sb3_contrib_padded_pass(critic: dict[str, Any]) -> N
             )
             return [x.flatten() for x in out if x is not None]
 
-        with th.no_grad():  # without autograd the outputs are the same floats
+        with th.no_grad():  # oneDNN without autograd: the same floats; the compiled LSTM rounds differently
             for got, want in zip(fast_pass(), stock_pass(), strict=True):
-                th.testing.assert_close(got, want, rtol=0, atol=0)
+                tolerance = 0.0 if kernel == "oneDNN" else 1e-6
+                th.testing.assert_close(got, want, rtol=tolerance, atol=tolerance)
         grads = []
         for policy, run in ((stock.policy, stock_pass), (fast.policy, fast_pass)):
             policy.zero_grad()
@@ -146,7 +153,7 @@ def test_packed_pass_equals_sb3_contrib_padded_pass(critic: dict[str, Any]) -> N
             grads.append(([p.grad.clone() for p in policy.parameters() if p.grad is not None], outputs))
         (stock_grads, stock_out), (fast_grads, fast_out) = grads
         for got, want in zip(fast_out, stock_out, strict=True):
-            th.testing.assert_close(got, want, rtol=1e-6, atol=1e-7)
+            th.testing.assert_close(got, want, rtol=1e-6, atol=1e-7 if kernel == "oneDNN" else 1e-6)
         assert len(fast_grads) == len(stock_grads) > 0
         for got, want in zip(fast_grads, stock_grads, strict=True):
             th.testing.assert_close(got, want, rtol=1e-5, atol=1e-7)

@@ -1,0 +1,194 @@
+"""A compiled one-layer LSTM for RL²'s padding-free training pass (forward and backward), built on first use.
+
+oneDNN's LSTM kernel, which ``nn.LSTM`` calls on CPU, spends most of RL²'s training time in the input
+projection of the observations, which on Krazy World are one-hot (11 non-zeros in 189): forward, weight
+gradient and an input gradient nobody needs, all dense. ``packed_lstm.cpp`` computes the same function
+(to float rounding) on the packed rows of a :class:`~sb3_meta.rl2.buffers.SequenceLayout`: the projection
+skips the zeros (dense inputs take one matrix product), each step runs on the sequences still alive only,
+no input gradient is formed, and the matrix products call the BLAS inside torch's own library.
+
+The source is compiled with the system's C++ compiler (``$CXX`` or ``c++``; about a second, no torch
+headers) into ``$SB3_META_CACHE`` (default ``~/.cache/sb3_meta``), once per source, CPU and torch build, and
+loaded with ``ctypes``. Without a compiler, or with ``SB3_META_NATIVE_LSTM=0``, :func:`available` is false
+and RL² trains with oneDNN's LSTM as before (a warning says why, once). Tested against ``nn.LSTM``:
+``tests/sb3_meta/test_rl2_native_lstm.py``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Any, cast
+
+import torch as th
+from torch import nn
+
+_SOURCE = Path(__file__).with_name("packed_lstm.cpp")
+_FLAGS: tuple[str, ...] = ("-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math", "-ffp-contract=fast")
+_FLAGS += ("-std=c++17", "-shared", "-fPIC")
+#: set to False to train with oneDNN's LSTM (``SB3_META_NATIVE_LSTM=0`` in the environment does the same)
+enabled: bool = os.environ.get("SB3_META_NATIVE_LSTM", "1") != "0"
+_library: ctypes.CDLL | None = None
+_load_error: str | None = None
+
+
+def _cpu_identity() -> str:
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.processor() or platform.machine()
+    lines = [line for line in text.splitlines() if line.startswith(("model name", "flags"))]
+    return "\n".join(sorted(set(lines)))
+
+
+def _build(compiler: str, torch_lib: Path, target: Path) -> None:
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=target.parent) as scratch:
+        partial = Path(scratch) / target.name
+        command = [compiler, *_FLAGS, str(_SOURCE), "-o", str(partial)]
+        command += [f"-L{torch_lib}", "-ltorch_cpu", f"-Wl,-rpath,{torch_lib}"]
+        result = subprocess.run(command, capture_output=True, text=True, check=False)
+        if result.returncode != 0:
+            raise RuntimeError(f"{' '.join(command)} failed:\n{result.stderr[-2000:]}")
+        os.replace(partial, target)  # atomic: a concurrent build or reader never sees half a file
+
+
+def _library_path(compiler: str) -> Path:
+    """Where the build for this source, compiler, torch build and CPU is cached."""
+    key = hashlib.sha256()
+    for part in (_SOURCE.read_bytes(), " ".join(_FLAGS).encode(), compiler.encode(), th.__version__.encode()):
+        key.update(part)
+    key.update(str(_torch_lib()).encode() + _cpu_identity().encode())
+    cache = Path(os.environ.get("SB3_META_CACHE", Path.home() / ".cache" / "sb3_meta"))
+    return cache / f"packed_lstm-{key.hexdigest()[:16]}.so"
+
+
+def _compiler() -> str:
+    compiler = shutil.which(os.environ.get("CXX", "c++"))
+    if compiler is None:
+        raise RuntimeError("no C++ compiler found (set CXX, or install g++ or clang++)")
+    return compiler
+
+
+def _torch_lib() -> Path:
+    return Path(th.__file__).parent / "lib"
+
+
+def _load() -> ctypes.CDLL | None:
+    global _library, _load_error
+    if _library is not None or _load_error is not None:
+        return _library
+    try:
+        compiler = _compiler()
+        target = _library_path(compiler)
+        if not target.exists():
+            _build(compiler, _torch_lib(), target)
+        try:
+            library = ctypes.CDLL(str(target))
+        except OSError:  # a damaged cache file (the build itself is atomic): build it again
+            _build(compiler, _torch_lib(), target)
+            library = ctypes.CDLL(str(target))
+        pointer, integer = ctypes.c_void_p, ctypes.c_int
+        library.packed_lstm_forward.argtypes = [integer] * 4 + [pointer] * 14
+        library.packed_lstm_backward.argtypes = [integer] * 5 + [pointer] * 11 + [integer] + [pointer] * 4
+        library.packed_lstm_forward.restype = library.packed_lstm_backward.restype = None
+        _library = library
+    except (OSError, RuntimeError) as error:
+        _load_error = str(error)
+        warnings.warn(f"RL2's compiled LSTM is unavailable, training uses oneDNN's (slower): {error}", stacklevel=3)
+    return _library
+
+
+def available() -> bool:
+    """Whether the compiled LSTM is enabled and built (building it on the first call)."""
+    return enabled and _load() is not None
+
+
+def applies(lstm: nn.LSTM, features: th.Tensor, states: tuple[th.Tensor, th.Tensor]) -> bool:
+    """Whether :func:`packed_lstm` can run ``lstm`` here: one plain layer, float32 on CPU, and no gradient
+    wanted for the input or the initial states (the kernel forms none)."""
+    plain = lstm.num_layers == 1 and not lstm.bidirectional and lstm.proj_size == 0
+    on_cpu = all(t.device.type == "cpu" and t.dtype == th.float32 for t in (features, *states, lstm.weight_ih_l0))
+    no_input_grad = not (features.requires_grad or states[0].requires_grad or states[1].requires_grad)
+    return plain and on_cpu and no_input_grad and available()
+
+
+def _address(tensor: th.Tensor) -> int:
+    return tensor.data_ptr()
+
+
+class _PackedLSTM(th.autograd.Function):
+    @staticmethod
+    def forward(
+        ctx: Any,
+        x: th.Tensor,
+        w_ih: th.Tensor,
+        w_hh: th.Tensor,
+        bias: th.Tensor,
+        h0: th.Tensor,
+        c0: th.Tensor,
+        alive: th.Tensor,
+        rows: th.Tensor,
+    ) -> th.Tensor:
+        library = _load()
+        assert library is not None
+        n_rows, in_dim = x.shape
+        hidden = w_hh.shape[1]
+        dense = ctypes.c_int(0)
+        acts = x.new_empty(n_rows, 4 * hidden)
+        cs, tcs, hs, out = (x.new_empty(n_rows, hidden) for _ in range(4))
+        library.packed_lstm_forward(
+            n_rows, in_dim, hidden, len(alive),
+            *map(_address, (alive, rows, x, h0, c0, w_ih, w_hh, bias)),
+            ctypes.byref(dense),
+            *map(_address, (acts, cs, tcs, hs, out)),
+        )  # fmt: skip
+        ctx.save_for_backward(x, w_hh, h0, c0, acts, cs, tcs, hs, alive, rows)
+        ctx.dense = dense.value
+        return out
+
+    @staticmethod
+    def backward(ctx: Any, grad_out: th.Tensor) -> tuple[th.Tensor | None, ...]:
+        library = _load()
+        assert library is not None
+        x, w_hh, h0, c0, acts, cs, tcs, hs, alive, rows = ctx.saved_tensors
+        grad_out = grad_out.contiguous()
+        n_rows, in_dim = x.shape
+        hidden = w_hh.shape[1]
+        dz = x.new_empty(n_rows, 4 * hidden)
+        dw_ih, dw_hh, db = x.new_empty(4 * hidden, in_dim), th.empty_like(w_hh), x.new_empty(4 * hidden)
+        library.packed_lstm_backward(
+            n_rows, in_dim, hidden, len(alive), h0.shape[0],
+            *map(_address, (alive, rows, x, h0, c0, w_hh, acts, cs, tcs, hs, grad_out)),
+            int(ctx.dense),
+            *map(_address, (dz, dw_ih, dw_hh, db)),
+        )  # fmt: skip
+        return None, dw_ih, dw_hh, db, None, None, None, None
+
+
+def packed_lstm(
+    lstm: nn.LSTM, x: th.Tensor, states: tuple[th.Tensor, th.Tensor], alive: th.Tensor, rows: th.Tensor
+) -> th.Tensor:
+    """``lstm``'s outputs for the rows of packed sequences, in the input's row order (see :func:`applies`).
+
+    :param x: ``[n_rows, input_size]``, the minibatch's rows
+    :param states: initial hidden and cell states of the sequences sorted by length, ``[1, n_seq, hidden]``
+    :param alive: ``[n_steps]`` int64, how many sorted sequences are still running at each step
+    :param rows: ``[n_rows]`` int64, the row of ``x`` of each packed position (time-major, alive prefix)
+    :return: ``[n_rows, hidden]``
+    """
+    w_ih, w_hh = cast(th.Tensor, lstm.weight_ih_l0), cast(th.Tensor, lstm.weight_hh_l0)
+    if lstm.bias:
+        bias = cast(th.Tensor, lstm.bias_ih_l0) + cast(th.Tensor, lstm.bias_hh_l0)
+    else:
+        bias = w_hh.new_zeros(4 * lstm.hidden_size)
+    h0, c0 = (state[0].contiguous() for state in states)
+    out: th.Tensor = _PackedLSTM.apply(x.contiguous(), w_ih.contiguous(), w_hh.contiguous(), bias, h0, c0, alive, rows)
+    return out

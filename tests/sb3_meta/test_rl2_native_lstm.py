@@ -1,0 +1,134 @@
+"""RL²'s compiled LSTM (sb3_meta/rl2/packed_lstm.cpp) against nn.LSTM (oneDNN), and its fallback."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_meta.rl2 import native_lstm
+from sb3_meta.rl2.buffers import sequence_layout
+from sb3_meta.rl2.policies import lstm_over_layout
+
+
+def sequences(n_rows: int, n_seq: int, seed: int) -> np.ndarray:
+    """Starts of ``n_seq`` sequences of random lengths (some of one step) over ``n_rows`` rows."""
+    rng = np.random.default_rng(seed)
+    cuts = np.sort(rng.choice(np.arange(1, n_rows), n_seq - 1, replace=False))
+    return np.concatenate(([0], cuts))
+
+
+def inputs(n_rows: int, in_dim: int, dense: bool, seed: int) -> th.Tensor:
+    generator = th.Generator().manual_seed(seed)
+    if dense:
+        return th.randn(n_rows, in_dim, generator=generator)
+    x = th.zeros(n_rows, in_dim)  # one-hot blocks and a real-valued column, as a trial observation
+    x.scatter_(1, th.randint(0, in_dim - 1, (n_rows, 5), generator=generator), 1.0)
+    x[:, -1] = th.randn(n_rows, generator=generator)
+    return x
+
+
+def outputs_and_gradients(
+    lstm: th.nn.LSTM, x: th.Tensor, states: tuple[th.Tensor, th.Tensor], starts: np.ndarray, compiled: bool
+) -> tuple[th.Tensor, list[th.Tensor]]:
+    layout, _ = sequence_layout(starts, len(x))
+    native_lstm.enabled = compiled
+    try:
+        lstm.zero_grad()
+        out = lstm_over_layout(x, states, layout, lstm)
+        weights = th.linspace(-1.0, 2.0, out.numel()).view_as(out)
+        (out * weights).sum().backward()
+    finally:
+        native_lstm.enabled = True
+    return out.detach(), [p.grad.clone() for p in lstm.parameters() if p.grad is not None]
+
+
+def test_the_compiled_lstm_is_built_here() -> None:
+    # CI runs on a machine with a C++ compiler: the kernel must build there, or the tests below test nothing
+    assert native_lstm.available(), native_lstm._load_error
+
+
+@pytest.mark.parametrize("dense", [False, True], ids=["sparse input", "dense input"])
+@pytest.mark.parametrize("bias", [True, False], ids=["bias", "no bias"])
+def test_compiled_lstm_computes_what_nn_lstm_computes(dense: bool, bias: bool) -> None:
+    th.manual_seed(0)
+    n_rows, in_dim, hidden = 300, 23, 16
+    lstm = th.nn.LSTM(in_dim, hidden, bias=bias)
+    x = inputs(n_rows, in_dim, dense, seed=1)
+    starts = sequences(n_rows, 25, seed=2)
+    n_seq = len(starts)
+    states = (0.5 * th.randn(1, n_seq, hidden), 0.5 * th.randn(1, n_seq, hidden))
+    assert native_lstm.applies(lstm, x, states)
+    want, want_grads = outputs_and_gradients(lstm, x, states, starts, compiled=False)
+    got, got_grads = outputs_and_gradients(lstm, x, states, starts, compiled=True)
+    th.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+    assert len(got_grads) == len(want_grads) == (4 if bias else 2)
+    for got_grad, want_grad in zip(got_grads, want_grads, strict=True):
+        th.testing.assert_close(got_grad, want_grad, rtol=1e-5, atol=1e-5 * float(want_grad.abs().max()))
+    # the initial states matter: the same pass from zero states differs
+    zero = (th.zeros_like(states[0]), th.zeros_like(states[1]))
+    assert not th.allclose(outputs_and_gradients(lstm, x, zero, starts, compiled=True)[0], want, atol=1e-3)
+
+
+def test_compiled_lstm_saturates_without_overflow() -> None:
+    th.manual_seed(0)
+    lstm = th.nn.LSTM(4, 8)
+    with th.no_grad():
+        for parameter in lstm.parameters():
+            parameter.mul_(200.0)  # pre-activations of hundreds: exp would overflow without its clamp
+    x = inputs(40, 4, dense=True, seed=3)
+    starts = sequences(40, 4, seed=4)
+    states = (th.zeros(1, 4, 8), th.zeros(1, 4, 8))
+    want, _ = outputs_and_gradients(lstm, x, states, starts, compiled=False)
+    got, grads = outputs_and_gradients(lstm, x, states, starts, compiled=True)
+    th.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+    assert all(bool(th.isfinite(grad).all()) for grad in grads)
+
+
+def test_inputs_that_want_a_gradient_keep_nn_lstm() -> None:
+    lstm = th.nn.LSTM(3, 4)
+    states = (th.zeros(1, 2, 4), th.zeros(1, 2, 4))
+    assert native_lstm.applies(lstm, th.zeros(5, 3), states)
+    assert not native_lstm.applies(lstm, th.zeros(5, 3, requires_grad=True), states)
+    assert not native_lstm.applies(th.nn.LSTM(3, 4, num_layers=2), th.zeros(5, 3), states)
+    assert not native_lstm.applies(lstm.double(), th.zeros(5, 3, dtype=th.float64), states)
+
+
+def test_without_a_compiler_training_falls_back_with_a_warning(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.setattr(native_lstm, "_library", None)
+    monkeypatch.setattr(native_lstm, "_load_error", None)
+    monkeypatch.setenv("CXX", "no-such-compiler-sb3-meta")
+    monkeypatch.setenv("SB3_META_CACHE", str(tmp_path))
+    with pytest.warns(UserWarning, match="oneDNN"):
+        assert not native_lstm.available()
+    assert "no C++ compiler" in str(native_lstm._load_error)
+    lstm = th.nn.LSTM(3, 4)
+    x, states = th.rand(6, 3), (th.zeros(1, 2, 4), th.zeros(1, 2, 4))
+    assert not native_lstm.applies(lstm, x, states)
+    layout, _ = sequence_layout(np.array([0, 4]), 6)
+    assert lstm_over_layout(x, states, layout, lstm).shape == (6, 4)  # nn.LSTM's path
+
+
+def test_a_damaged_cached_library_is_rebuilt(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.setenv("SB3_META_CACHE", str(tmp_path))
+    monkeypatch.setattr(native_lstm, "_library", None)
+    monkeypatch.setattr(native_lstm, "_load_error", None)
+    target = native_lstm._library_path(native_lstm._compiler())
+    target.write_bytes(b"not a shared library")
+    assert native_lstm.available(), native_lstm._load_error
+    assert target.read_bytes()[:4] == b"\x7fELF"
+    th.testing.assert_close(native_lstm.packed_lstm(*one_step_case()), one_step_reference())
+
+
+def one_step_case() -> tuple[th.nn.LSTM, th.Tensor, tuple[th.Tensor, th.Tensor], th.Tensor, th.Tensor]:
+    th.manual_seed(0)
+    lstm = th.nn.LSTM(3, 2)
+    return lstm, th.ones(1, 3), (th.zeros(1, 1, 2), th.zeros(1, 1, 2)), th.tensor([1]), th.tensor([0])
+
+
+def one_step_reference() -> th.Tensor:
+    lstm, x, states, _, _ = one_step_case()
+    with th.no_grad():
+        return lstm(x.unsqueeze(1), states)[0][0]
