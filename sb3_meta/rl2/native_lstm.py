@@ -24,6 +24,7 @@ import shutil
 import subprocess
 import tempfile
 import warnings
+import weakref
 from pathlib import Path
 from typing import Any, cast
 
@@ -96,7 +97,7 @@ def _load() -> ctypes.CDLL | None:
             _build(compiler, _torch_lib(), target)
             library = ctypes.CDLL(str(target))
         pointer, integer = ctypes.c_void_p, ctypes.c_int
-        library.packed_lstm_forward.argtypes = [integer] * 4 + [pointer] * 14
+        library.packed_lstm_forward.argtypes = [integer] * 4 + [pointer] * 15
         library.packed_lstm_backward.argtypes = [integer] * 5 + [pointer] * 11 + [integer] + [pointer] * 4
         library.packed_lstm_forward.restype = library.packed_lstm_backward.restype = None
         _library = library
@@ -124,6 +125,34 @@ def _address(tensor: th.Tensor) -> int:
     return tensor.data_ptr()
 
 
+def _forward(
+    x: th.Tensor,
+    w_ih: th.Tensor,
+    w_ih_t: th.Tensor,
+    w_hh: th.Tensor,
+    bias: th.Tensor,
+    h0: th.Tensor,
+    c0: th.Tensor,
+    alive: th.Tensor,
+    rows: th.Tensor,
+) -> tuple[th.Tensor, tuple[th.Tensor, ...], bool]:
+    """The kernel's forward: the outputs in row order, what the backward needs, and whether x was dense."""
+    library = _load()
+    assert library is not None
+    n_rows, in_dim = x.shape
+    hidden = w_hh.shape[1]
+    dense = ctypes.c_int(0)
+    acts = x.new_empty(n_rows, 4 * hidden)
+    cs, tcs, hs, out = (x.new_empty(n_rows, hidden) for _ in range(4))
+    library.packed_lstm_forward(
+        n_rows, in_dim, hidden, len(alive),
+        *map(_address, (alive, rows, x, h0, c0, w_ih, w_ih_t, w_hh, bias)),
+        ctypes.byref(dense),
+        *map(_address, (acts, cs, tcs, hs, out)),
+    )  # fmt: skip
+    return out, (acts, cs, tcs, hs), bool(dense.value)
+
+
 class _PackedLSTM(th.autograd.Function):
     @staticmethod
     def forward(
@@ -137,21 +166,9 @@ class _PackedLSTM(th.autograd.Function):
         alive: th.Tensor,
         rows: th.Tensor,
     ) -> th.Tensor:
-        library = _load()
-        assert library is not None
-        n_rows, in_dim = x.shape
-        hidden = w_hh.shape[1]
-        dense = ctypes.c_int(0)
-        acts = x.new_empty(n_rows, 4 * hidden)
-        cs, tcs, hs, out = (x.new_empty(n_rows, hidden) for _ in range(4))
-        library.packed_lstm_forward(
-            n_rows, in_dim, hidden, len(alive),
-            *map(_address, (alive, rows, x, h0, c0, w_ih, w_hh, bias)),
-            ctypes.byref(dense),
-            *map(_address, (acts, cs, tcs, hs, out)),
-        )  # fmt: skip
-        ctx.save_for_backward(x, w_hh, h0, c0, acts, cs, tcs, hs, alive, rows)
-        ctx.dense = dense.value
+        out, saved, dense = _forward(x, w_ih, w_ih.detach().t().contiguous(), w_hh, bias, h0, c0, alive, rows)
+        ctx.save_for_backward(x, w_hh, h0, c0, *saved, alive, rows)
+        ctx.dense = dense
         return out
 
     @staticmethod
@@ -173,6 +190,51 @@ class _PackedLSTM(th.autograd.Function):
         return None, dw_ih, dw_hh, db, None, None, None, None
 
 
+def _weights(lstm: nn.LSTM) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """The LSTM's input and recurrent weights and its summed biases (zeros without biases)."""
+    w_ih, w_hh = cast(th.Tensor, lstm.weight_ih_l0), cast(th.Tensor, lstm.weight_hh_l0)
+    if lstm.bias:
+        bias = cast(th.Tensor, lstm.bias_ih_l0) + cast(th.Tensor, lstm.bias_hh_l0)
+    else:
+        bias = w_hh.new_zeros(4 * lstm.hidden_size)
+    return w_ih.contiguous(), w_hh.contiguous(), bias
+
+
+_STEP_INDEX: dict[int, tuple[th.Tensor, th.Tensor]] = {}
+_Weights = tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]
+_STEP_WEIGHTS: weakref.WeakKeyDictionary[nn.LSTM, tuple[tuple[tuple[int, int], ...], _Weights]]
+_STEP_WEIGHTS = weakref.WeakKeyDictionary()
+
+
+def _step_weights(lstm: nn.LSTM) -> _Weights:
+    """W_ih, W_ih transposed, W_hh and the summed biases, kept while the parameters are unchanged: torch's
+    version counters see every in-place change (an optimizer step, ``load_state_dict``) except one made
+    through ``.data``, which bypasses them, as it bypasses autograd's own checks."""
+    versions = tuple((p.data_ptr(), p._version) for p in lstm.parameters())
+    cached = _STEP_WEIGHTS.get(lstm)
+    if cached is None or cached[0] != versions:
+        w_ih, w_hh, bias = _weights(lstm)
+        cached = versions, (w_ih, w_ih.t().contiguous(), w_hh, bias)
+        _STEP_WEIGHTS[lstm] = cached
+    return cached[1]
+
+
+@th.no_grad()
+def lstm_step(lstm: nn.LSTM, x: th.Tensor, states: tuple[th.Tensor, th.Tensor]) -> tuple[th.Tensor, th.Tensor]:
+    """One step of ``lstm`` on ``x [batch, input_size]`` without autograd (RL²'s collection and evaluation
+    steps; see :func:`applies`): the new hidden and cell states ``[batch, hidden]``.
+
+    :param states: the hidden and cell states ``[1, batch, hidden]``
+    """
+    n_rows = x.shape[0]
+    if n_rows not in _STEP_INDEX:
+        _STEP_INDEX[n_rows] = (th.tensor([n_rows]), th.arange(n_rows))
+    alive, rows = _STEP_INDEX[n_rows]
+    h0, c0 = (state[0].contiguous() for state in states)
+    out, (_, cs, _, _), _ = _forward(x.contiguous(), *_step_weights(lstm), h0, c0, alive, rows)
+    return out, cs
+
+
 def packed_lstm(
     lstm: nn.LSTM, x: th.Tensor, states: tuple[th.Tensor, th.Tensor], alive: th.Tensor, rows: th.Tensor
 ) -> th.Tensor:
@@ -184,11 +246,6 @@ def packed_lstm(
     :param rows: ``[n_rows]`` int64, the row of ``x`` of each packed position (time-major, alive prefix)
     :return: ``[n_rows, hidden]``
     """
-    w_ih, w_hh = cast(th.Tensor, lstm.weight_ih_l0), cast(th.Tensor, lstm.weight_hh_l0)
-    if lstm.bias:
-        bias = cast(th.Tensor, lstm.bias_ih_l0) + cast(th.Tensor, lstm.bias_hh_l0)
-    else:
-        bias = w_hh.new_zeros(4 * lstm.hidden_size)
     h0, c0 = (state[0].contiguous() for state in states)
-    out: th.Tensor = _PackedLSTM.apply(x.contiguous(), w_ih.contiguous(), w_hh.contiguous(), bias, h0, c0, alive, rows)
+    out: th.Tensor = _PackedLSTM.apply(x.contiguous(), *_weights(lstm), h0, c0, alive, rows)
     return out

@@ -138,24 +138,18 @@ void project(int n_rows, int in_dim, int g4, const int64_t* rows, const float* x
 
 extern "C" {
 
-// Forward. acts [n_rows, 4H] receives the gate activations (i, f, g, o after their nonlinearities); cs, tcs,
+// Forward. w_ih_t is W_ih transposed, [in, 4H] (the sparse projection reads it). acts [n_rows, 4H] receives the gate activations (i, f, g, o after their nonlinearities); cs, tcs,
 // hs [n_rows, H] the cell states, their tanh and the outputs, packed; out [n_rows, H] the outputs in
 // minibatch row order. bias [4H] is b_ih + b_hh (zeros for an LSTM without biases). *dense receives whether
 // the input was treated as dense (the backward takes it).
 void packed_lstm_forward(int n_rows, int in_dim, int hidden, int n_steps, const int64_t* alive, const int64_t* rows,
-                         const float* x, const float* h0, const float* c0, const float* w_ih, const float* w_hh,
-                         const float* bias, int* dense_out, float* acts, float* cs, float* tcs, float* hs,
-                         float* out) {
+                         const float* x, const float* h0, const float* c0, const float* w_ih, const float* w_ih_t,
+                         const float* w_hh, const float* bias, int* dense_out, float* acts, float* cs, float* tcs,
+                         float* hs, float* out) {
     const int H = hidden, g4 = 4 * hidden;
     const bool dense = is_dense(static_cast<int64_t>(n_rows) * in_dim, x);
     *dense_out = dense ? 1 : 0;
-    std::vector<float> w_t;
-    if (!dense) {
-        w_t.resize(static_cast<size_t>(in_dim) * g4);
-        for (int q = 0; q < g4; ++q)
-            for (int k = 0; k < in_dim; ++k) w_t[static_cast<size_t>(k) * g4 + q] = w_ih[static_cast<size_t>(q) * in_dim + k];
-    }
-    project(n_rows, in_dim, g4, rows, x, w_ih, w_t.data(), dense, acts);
+    project(n_rows, in_dim, g4, rows, x, w_ih, w_ih_t, dense, acts);
     int64_t off = 0, off_prev = 0;
     for (int t = 0; t < n_steps; ++t) {
         const int a = static_cast<int>(alive[t]);

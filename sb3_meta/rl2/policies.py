@@ -86,9 +86,14 @@ _HALF_LOG_2PI = math.log(math.sqrt(2 * math.pi))
 def lstm_step(
     lstm: nn.LSTM, features: th.Tensor, states: tuple[th.Tensor, th.Tensor]
 ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
-    """One time step of ``lstm`` (unidirectional, no projection) on ``features [batch, input]``, with
-    ``torch.lstm_cell`` per layer: ``nn.LSTM`` on one step costs 1.6x more on CPU (its oneDNN kernel's set-up),
-    and rounds differently in the last bit of float32 (the outputs agree to ~3e-8)."""
+    """One time step of ``lstm`` (unidirectional, no projection) on ``features [batch, input]``: without
+    autograd, through the compiled LSTM where it applies (:mod:`sb3_meta.rl2.native_lstm`: 0.5-0.6x the time
+    of ``torch.lstm_cell`` at 64-256 envs, outputs within ~2e-7), else with ``torch.lstm_cell`` per layer
+    (``nn.LSTM`` on one step costs 1.6x more on CPU, its oneDNN kernel's set-up, and rounds differently in
+    the last bit of float32: the outputs agree to ~3e-8)."""
+    if not th.is_grad_enabled() and native_lstm.applies(lstm, features, states):
+        h, c = native_lstm.lstm_step(lstm, features, states)
+        return h, (h.unsqueeze(0), c.unsqueeze(0))
     if lstm.num_layers == 1:  # the common case without the per-layer lists and stacks (same floats)
         weights = cast(list[th.Tensor], [lstm.weight_ih_l0, lstm.weight_hh_l0])
         biases = cast(list[th.Tensor | None], [lstm.bias_ih_l0, lstm.bias_hh_l0] if lstm.bias else [None, None])

@@ -72,6 +72,28 @@ def test_compiled_lstm_computes_what_nn_lstm_computes(dense: bool, bias: bool) -
     assert not th.allclose(outputs_and_gradients(lstm, x, zero, starts, compiled=True)[0], want, atol=1e-3)
 
 
+def test_compiled_step_computes_what_lstm_cell_computes_and_sees_weight_updates() -> None:
+    th.manual_seed(0)
+    lstm = th.nn.LSTM(30, 8)
+    x = inputs(12, 30, dense=False, seed=5)
+    states = (th.randn(1, 12, 8), th.randn(1, 12, 8))
+    optimizer = th.optim.SGD(lstm.parameters(), lr=0.5)
+    for update in range(3):
+        native_lstm.enabled = True
+        assert native_lstm.applies(lstm, x, states)
+        with th.no_grad():
+            got_h, got_c = native_lstm.lstm_step(lstm, x, states)
+            weights = [lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0]
+            want_h, want_c = th.lstm_cell(x, (states[0][0], states[1][0]), *weights)
+        th.testing.assert_close(got_h, want_h, rtol=1e-5, atol=1e-6)
+        th.testing.assert_close(got_c, want_c, rtol=1e-5, atol=1e-6)
+        if update == 0:  # an optimizer step changes the weights in place: the next step must see it
+            lstm(x.unsqueeze(0))[0].square().sum().backward()
+            optimizer.step()
+        else:  # so does load_state_dict
+            lstm.load_state_dict({name: 2 * value for name, value in lstm.state_dict().items()})
+
+
 def test_compiled_lstm_saturates_without_overflow() -> None:
     th.manual_seed(0)
     lstm = th.nn.LSTM(4, 8)
