@@ -4,7 +4,9 @@
 RL² learns fast (-2.5 to 0 within 1 M steps at 64 x 128). Run from the repository root:
 ``python results/rl2_shape_check/run_check.py world`` then ``... maze`` (each once: a second call continues the
 runs by as many evaluations again); compare with ``results/paper/runs/KrazyWorld-v0/rl2`` and
-``results/paper_maze_full/runs/KrazyMaze-v0/rl2``."""
+``results/paper_maze_full/runs/KrazyMaze-v0/rl2``. A second argument names another output folder: the runs in
+``256x32`` were made with oneDNN's LSTM (before the compiled one; ``SB3_META_NATIVE_LSTM=0`` selects it), those
+in ``256x32_compiled`` with the compiled LSTM (``sb3_meta/rl2/native_lstm.py``)."""
 
 import dataclasses
 import sys
@@ -15,7 +17,7 @@ from sb3_meta.experiments.experiment import run_experiment
 
 full = BUDGETS["full"]
 budget = dataclasses.replace(full, rl2={**full.rl2, "n_envs": 256, "n_steps": 32})
-out = Path("results/rl2_shape_check/256x32")
+out = Path("results/rl2_shape_check") / (sys.argv[2] if len(sys.argv) > 2 else "256x32")
 if sys.argv[1] == "world":
     run_experiment(budget, out, {"KrazyWorld-v0": "KrazyWorld-v0"}, ["rl2"], seeds=[0, 1, 2], max_evaluations=16)
 else:
