@@ -7,23 +7,14 @@ gradient and an input gradient nobody needs, all dense. ``packed_lstm.cpp`` comp
 skips the zeros (dense inputs take one matrix product), each step runs on the sequences still alive only,
 no input gradient is formed, and the matrix products call the BLAS inside torch's own library.
 
-The source is compiled with the system's C++ compiler (``$CXX`` or ``c++``; about a second, no torch
-headers) into ``$SB3_META_CACHE`` (default ``~/.cache/sb3_meta``), once per source, CPU and torch build, and
-loaded with ``ctypes``. Without a compiler, or with ``SB3_META_NATIVE_LSTM=0``, :func:`available` is false
-and RL² trains with oneDNN's LSTM as before (a warning says why, once). Tested against ``nn.LSTM``:
-``tests/sb3_meta/test_rl2_native_lstm.py``.
+It is built on first use (:mod:`sb3_meta.common.native`). Without a compiler, or with ``SB3_META_NATIVE=0``
+(or ``KERNEL.enabled = False``), :func:`available` is false and RL² trains with oneDNN's LSTM as before (a
+warning says why, once). Tested against ``nn.LSTM``: ``tests/sb3_meta/test_rl2_native_lstm.py``.
 """
 
 from __future__ import annotations
 
 import ctypes
-import hashlib
-import os
-import platform
-import shutil
-import subprocess
-import tempfile
-import warnings
 import weakref
 from pathlib import Path
 from typing import Any, cast
@@ -31,85 +22,26 @@ from typing import Any, cast
 import torch as th
 from torch import nn
 
-_SOURCE = Path(__file__).with_name("packed_lstm.cpp")
-_FLAGS: tuple[str, ...] = ("-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math", "-ffp-contract=fast")
-_FLAGS += ("-std=c++17", "-shared", "-fPIC")
-#: set to False to train with oneDNN's LSTM (``SB3_META_NATIVE_LSTM=0`` in the environment does the same)
-enabled: bool = os.environ.get("SB3_META_NATIVE_LSTM", "1") != "0"
-_library: ctypes.CDLL | None = None
-_load_error: str | None = None
+from sb3_meta.common.native import Kernel, address
 
 
-def _cpu_identity() -> str:
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return platform.processor() or platform.machine()
-    lines = [line for line in text.splitlines() if line.startswith(("model name", "flags"))]
-    return "\n".join(sorted(set(lines)))
+def _declare(library: ctypes.CDLL) -> None:
+    pointer, integer = ctypes.c_void_p, ctypes.c_int
+    library.packed_lstm_forward.argtypes = [integer] * 4 + [pointer] * 15
+    library.packed_lstm_backward.argtypes = [integer] * 5 + [pointer] * 11 + [integer] + [pointer] * 4
+    library.packed_lstm_forward.restype = library.packed_lstm_backward.restype = None
 
 
-def _build(compiler: str, torch_lib: Path, target: Path) -> None:
-    target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent) as scratch:
-        partial = Path(scratch) / target.name
-        command = [compiler, *_FLAGS, str(_SOURCE), "-o", str(partial)]
-        command += [f"-L{torch_lib}", "-ltorch_cpu", f"-Wl,-rpath,{torch_lib}"]
-        result = subprocess.run(command, capture_output=True, text=True, check=False)
-        if result.returncode != 0:
-            raise RuntimeError(f"{' '.join(command)} failed:\n{result.stderr[-2000:]}")
-        os.replace(partial, target)  # atomic: a concurrent build or reader never sees half a file
-
-
-def _library_path(compiler: str) -> Path:
-    """Where the build for this source, compiler, torch build and CPU is cached."""
-    key = hashlib.sha256()
-    for part in (_SOURCE.read_bytes(), " ".join(_FLAGS).encode(), compiler.encode(), th.__version__.encode()):
-        key.update(part)
-    key.update(str(_torch_lib()).encode() + _cpu_identity().encode())
-    cache = Path(os.environ.get("SB3_META_CACHE", Path.home() / ".cache" / "sb3_meta"))
-    return cache / f"packed_lstm-{key.hexdigest()[:16]}.so"
-
-
-def _compiler() -> str:
-    compiler = shutil.which(os.environ.get("CXX", "c++"))
-    if compiler is None:
-        raise RuntimeError("no C++ compiler found (set CXX, or install g++ or clang++)")
-    return compiler
-
-
-def _torch_lib() -> Path:
-    return Path(th.__file__).parent / "lib"
+KERNEL = Kernel(Path(__file__).with_name("packed_lstm.cpp"), _declare, "RL2 trains with oneDNN's LSTM (slower)")
 
 
 def _load() -> ctypes.CDLL | None:
-    global _library, _load_error
-    if _library is not None or _load_error is not None:
-        return _library
-    try:
-        compiler = _compiler()
-        target = _library_path(compiler)
-        if not target.exists():
-            _build(compiler, _torch_lib(), target)
-        try:
-            library = ctypes.CDLL(str(target))
-        except OSError:  # a damaged cache file (the build itself is atomic): build it again
-            _build(compiler, _torch_lib(), target)
-            library = ctypes.CDLL(str(target))
-        pointer, integer = ctypes.c_void_p, ctypes.c_int
-        library.packed_lstm_forward.argtypes = [integer] * 4 + [pointer] * 15
-        library.packed_lstm_backward.argtypes = [integer] * 5 + [pointer] * 11 + [integer] + [pointer] * 4
-        library.packed_lstm_forward.restype = library.packed_lstm_backward.restype = None
-        _library = library
-    except (OSError, RuntimeError) as error:
-        _load_error = str(error)
-        warnings.warn(f"RL2's compiled LSTM is unavailable, training uses oneDNN's (slower): {error}", stacklevel=3)
-    return _library
+    return KERNEL.get()
 
 
 def available() -> bool:
     """Whether the compiled LSTM is enabled and built (building it on the first call)."""
-    return enabled and _load() is not None
+    return _load() is not None
 
 
 def applies(lstm: nn.LSTM, features: th.Tensor, states: tuple[th.Tensor, th.Tensor]) -> bool:
@@ -119,10 +51,6 @@ def applies(lstm: nn.LSTM, features: th.Tensor, states: tuple[th.Tensor, th.Tens
     on_cpu = all(t.device.type == "cpu" and t.dtype == th.float32 for t in (features, *states, lstm.weight_ih_l0))
     no_input_grad = not (features.requires_grad or states[0].requires_grad or states[1].requires_grad)
     return plain and on_cpu and no_input_grad and available()
-
-
-def _address(tensor: th.Tensor) -> int:
-    return tensor.data_ptr()
 
 
 def _forward(
@@ -146,9 +74,9 @@ def _forward(
     cs, tcs, hs, out = (x.new_empty(n_rows, hidden) for _ in range(4))
     library.packed_lstm_forward(
         n_rows, in_dim, hidden, len(alive),
-        *map(_address, (alive, rows, x, h0, c0, w_ih, w_ih_t, w_hh, bias)),
+        *map(address, (alive, rows, x, h0, c0, w_ih, w_ih_t, w_hh, bias)),
         ctypes.byref(dense),
-        *map(_address, (acts, cs, tcs, hs, out)),
+        *map(address, (acts, cs, tcs, hs, out)),
     )  # fmt: skip
     return out, (acts, cs, tcs, hs), bool(dense.value)
 
@@ -183,9 +111,9 @@ class _PackedLSTM(th.autograd.Function):
         dw_ih, dw_hh, db = x.new_empty(4 * hidden, in_dim), th.empty_like(w_hh), x.new_empty(4 * hidden)
         library.packed_lstm_backward(
             n_rows, in_dim, hidden, len(alive), h0.shape[0],
-            *map(_address, (alive, rows, x, h0, c0, w_hh, acts, cs, tcs, hs, grad_out)),
+            *map(address, (alive, rows, x, h0, c0, w_hh, acts, cs, tcs, hs, grad_out)),
             int(ctx.dense),
-            *map(_address, (dz, dw_ih, dw_hh, db)),
+            *map(address, (dz, dw_ih, dw_hh, db)),
         )  # fmt: skip
         return None, dw_ih, dw_hh, db, None, None, None, None
 

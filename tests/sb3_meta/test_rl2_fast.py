@@ -113,7 +113,7 @@ def test_fused_step_samples_gaussian_actions_as_sb3() -> None:
 def test_packed_pass_equals_sb3_contrib_padded_pass(
     critic: dict[str, Any], kernel: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(native_lstm, "enabled", kernel == "compiled")
+    monkeypatch.setattr(native_lstm.KERNEL, "enabled", kernel == "compiled")
     assert native_lstm.available() == (kernel == "compiled")
     stock, fast = stock_and_fast(critic)
     same_rollout(stock, fast)

@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 import torch as th
 
+from sb3_meta.common import native
+from sb3_meta.common.native import Kernel
 from sb3_meta.rl2 import native_lstm
 from sb3_meta.rl2.buffers import sequence_layout
 from sb3_meta.rl2.policies import lstm_over_layout
@@ -34,20 +36,20 @@ def outputs_and_gradients(
     lstm: th.nn.LSTM, x: th.Tensor, states: tuple[th.Tensor, th.Tensor], starts: np.ndarray, compiled: bool
 ) -> tuple[th.Tensor, list[th.Tensor]]:
     layout, _ = sequence_layout(starts, len(x))
-    native_lstm.enabled = compiled
+    native_lstm.KERNEL.enabled = compiled
     try:
         lstm.zero_grad()
         out = lstm_over_layout(x, states, layout, lstm)
         weights = th.linspace(-1.0, 2.0, out.numel()).view_as(out)
         (out * weights).sum().backward()
     finally:
-        native_lstm.enabled = True
+        native_lstm.KERNEL.enabled = True
     return out.detach(), [p.grad.clone() for p in lstm.parameters() if p.grad is not None]
 
 
 def test_the_compiled_lstm_is_built_here() -> None:
     # CI runs on a machine with a C++ compiler: the kernel must build there, or the tests below test nothing
-    assert native_lstm.available(), native_lstm._load_error
+    assert native_lstm.available(), native_lstm.KERNEL.error
 
 
 @pytest.mark.parametrize("dense", [False, True], ids=["sparse input", "dense input"])
@@ -79,7 +81,7 @@ def test_compiled_step_computes_what_lstm_cell_computes_and_sees_weight_updates(
     states = (th.randn(1, 12, 8), th.randn(1, 12, 8))
     optimizer = th.optim.SGD(lstm.parameters(), lr=0.5)
     for update in range(3):
-        native_lstm.enabled = True
+        native_lstm.KERNEL.enabled = True
         assert native_lstm.applies(lstm, x, states)
         with th.no_grad():
             got_h, got_c = native_lstm.lstm_step(lstm, x, states)
@@ -119,13 +121,12 @@ def test_inputs_that_want_a_gradient_keep_nn_lstm() -> None:
 
 
 def test_without_a_compiler_training_falls_back_with_a_warning(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    monkeypatch.setattr(native_lstm, "_library", None)
-    monkeypatch.setattr(native_lstm, "_load_error", None)
+    monkeypatch.setattr(native_lstm, "KERNEL", Kernel(native_lstm.KERNEL.source, native_lstm._declare, "falls back"))
     monkeypatch.setenv("CXX", "no-such-compiler-sb3-meta")
     monkeypatch.setenv("SB3_META_CACHE", str(tmp_path))
-    with pytest.warns(UserWarning, match="oneDNN"):
+    with pytest.warns(UserWarning, match="falls back"):
         assert not native_lstm.available()
-    assert "no C++ compiler" in str(native_lstm._load_error)
+    assert "no C++ compiler" in str(native_lstm.KERNEL.error)
     lstm = th.nn.LSTM(3, 4)
     x, states = th.rand(6, 3), (th.zeros(1, 2, 4), th.zeros(1, 2, 4))
     assert not native_lstm.applies(lstm, x, states)
@@ -135,11 +136,11 @@ def test_without_a_compiler_training_falls_back_with_a_warning(monkeypatch: pyte
 
 def test_a_damaged_cached_library_is_rebuilt(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     monkeypatch.setenv("SB3_META_CACHE", str(tmp_path))
-    monkeypatch.setattr(native_lstm, "_library", None)
-    monkeypatch.setattr(native_lstm, "_load_error", None)
-    target = native_lstm._library_path(native_lstm._compiler())
+    monkeypatch.setattr(native_lstm, "KERNEL", Kernel(native_lstm.KERNEL.source, native_lstm._declare, "falls back"))
+    target = native.library_path(native_lstm.KERNEL.source, native.compiler())
+    target.parent.mkdir(parents=True, exist_ok=True)
     target.write_bytes(b"not a shared library")
-    assert native_lstm.available(), native_lstm._load_error
+    assert native_lstm.available(), native_lstm.KERNEL.error
     assert target.read_bytes()[:4] == b"\x7fELF"
     th.testing.assert_close(native_lstm.packed_lstm(*one_step_case()), one_step_reference())
 
