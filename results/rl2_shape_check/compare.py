@@ -32,3 +32,20 @@ for env, base in BASE.items():
         cells = [f"{seed}", f"{last:,}", f"{control:.3f}", f"{a:.3f} ({old[last]:.3f})", f"{b:.3f} ({new[last]:.3f})"]
         print("| " + " | ".join(cells) + f" | {b - a:+.3f} |")
     print(f"mean difference {np.mean(diffs):+.3f} over {len(diffs)} seeds (min {min(diffs):+.3f})")
+
+# The compiled LSTM (sb3_meta/rl2/native_lstm.py) against oneDNN's, both at 256 x 32, same seeds and evaluations.
+COMPILED = Path("results/rl2_shape_check/256x32_compiled/runs")
+for env in BASE:
+    seeds = sorted(int(p.name.split("_")[1]) for p in (COMPILED / env / "rl2").glob("seed_*"))
+    print(f"\n{env}, seeds {seeds}: 256 x 32, exploit return, mean over evaluations 1..last (then the last one)")
+    print("| seed | steps | oneDNN LSTM | compiled LSTM | compiled - oneDNN |\n|---|---|---|---|---|")
+    diffs = []
+    for seed in seeds:
+        new = curve(COMPILED / env / "rl2" / f"seed_{seed}")
+        old = curve(RUNS["256 x 32"] / env / "rl2" / f"seed_{seed}")
+        steps = sorted(new)[1:]
+        a, b = np.mean([old[s] for s in steps]), np.mean([new[s] for s in steps])
+        diffs.append(b - a)
+        last = steps[-1]
+        print(f"| {seed} | {last:,} | {a:.3f} ({old[last]:.3f}) | {b:.3f} ({new[last]:.3f}) | {b - a:+.3f} |")
+    print(f"mean difference {np.mean(diffs):+.3f} over {len(diffs)} seeds (min {min(diffs):+.3f})")
