@@ -26,6 +26,8 @@ import torch as th
 
 FLAGS: tuple[str, ...] = ("-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math", "-ffp-contract=fast")
 FLAGS += ("-std=c++17", "-shared", "-fPIC")
+#: headers the sources include (``-I`` their folder); part of each build's cache key
+HEADERS: tuple[Path, ...] = (Path(__file__).with_name("native_math.h"),)
 #: ``SB3_META_NATIVE=0`` in the environment turns every compiled kernel off
 ENABLED: bool = os.environ.get("SB3_META_NATIVE", "1") != "0"
 
@@ -56,6 +58,8 @@ def library_path(source: Path, compiler_path: str) -> Path:
     key = hashlib.sha256()
     for part in (source.read_bytes(), " ".join(FLAGS).encode(), compiler_path.encode(), th.__version__.encode()):
         key.update(part)
+    for header in HEADERS:
+        key.update(header.read_bytes())
     key.update(str(torch_lib()).encode() + _cpu_identity().encode())
     cache = Path(os.environ.get("SB3_META_CACHE", Path.home() / ".cache" / "sb3_meta"))
     return cache / f"{source.stem}-{key.hexdigest()[:16]}.so"
@@ -65,7 +69,7 @@ def _build(source: Path, compiler_path: str, target: Path) -> None:
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent) as scratch:
         partial = Path(scratch) / target.name
-        command = [compiler_path, *FLAGS, str(source), "-o", str(partial)]
+        command = [compiler_path, *FLAGS, f"-I{HEADERS[0].parent}", str(source), "-o", str(partial)]
         command += [f"-L{torch_lib()}", "-ltorch_cpu", f"-Wl,-rpath,{torch_lib()}"]
         result = subprocess.run(command, capture_output=True, text=True, check=False)
         if result.returncode != 0:

@@ -26,6 +26,7 @@ from sb3_meta.common.functional import (
     task_batched_outputs,
     unique_rows,
 )
+from sb3_meta.maml import native_mlp
 
 StepHook = Callable[[dict[str, Any]], bool]
 
@@ -140,8 +141,11 @@ class TaskSampler:
         self.steps_per_env = steps_per_env
         self.bootstrap_gamma = bootstrap_gamma
         self.device = next(outputs.parameters()).device
+        self._plan: native_mlp.PolicyPlan | None = None  # the compiled step's, while a batch is sampled
 
     def _forward(self, obs: Observation, n_tasks: int, adapted: Parameters | None, shared: Parameters) -> Any:
+        if self._plan is not None:  # the compiled step, on this batch's parameters
+            return self._plan.outputs(cast(th.Tensor, obs))
         if adapted is None:  # every task still at θ: one ordinary forward pass
             return shared_outputs(self.outputs, obs)
         outputs = task_batched_outputs(self.outputs, adapted, shared, _group(obs, n_tasks))
@@ -167,6 +171,24 @@ class TaskSampler:
         n_tasks, n_envs = len(tasks), venv.num_envs
         if n_envs != n_tasks * self.envs_per_task:
             raise ValueError(f"{n_tasks} tasks need {n_tasks * self.envs_per_task} sub-envs, the env has {n_envs}")
+        self._plan = native_mlp.plan(self.outputs, adapted, shared, n_tasks)
+        try:
+            return self._collect(venv, tasks, n_tasks, adapted, shared, generator, deterministic, on_step)
+        finally:
+            self._plan = None
+
+    def _collect(
+        self,
+        venv: VecEnv,
+        tasks: Sequence[Any],
+        n_tasks: int,
+        adapted: Parameters | None,
+        shared: Parameters,
+        generator: th.Generator | None,
+        deterministic: bool,
+        on_step: StepHook | None,
+    ) -> Rollout | None:
+        n_envs = venv.num_envs
         set_tasks(venv, tasks, self.envs_per_task)
         obs = venv.reset()
         box = self.distribution.action_space if isinstance(self.distribution.action_space, spaces.Box) else None
