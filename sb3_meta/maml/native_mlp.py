@@ -46,6 +46,10 @@ class ChainPlan:
     dims: list[int]
     tensors: list[th.Tensor]  # kept alive for the pointers below
     arguments: tuple[ctypes.Array, ...]  # dims, activations, weight pointers and strides, bias pointers and strides
+    addresses: tuple[int, ...] = ()  # of ``arguments``, taken once
+
+    def __post_init__(self) -> None:
+        self.addresses = tuple(map(ctypes.addressof, self.arguments))
 
     def run(self, x: th.Tensor, n_tasks: int) -> th.Tensor:
         """``x [n_tasks * batch, in]`` (task-major) → ``[n_tasks * batch, out]``."""
@@ -54,9 +58,7 @@ class ChainPlan:
         x = x.contiguous()
         out = x.new_empty(x.shape[0], self.dims[-1])
         n_layers = len(self.dims) - 1
-        library.policy_mlp_forward(
-            n_tasks, x.shape[0] // n_tasks, n_layers, *map(ctypes.addressof, self.arguments), address(x), address(out)
-        )
+        library.policy_mlp_forward(n_tasks, x.shape[0] // n_tasks, n_layers, *self.addresses, address(x), address(out))
         return out
 
 

@@ -35,13 +35,9 @@ def _declare(library: ctypes.CDLL) -> None:
 KERNEL = Kernel(Path(__file__).with_name("packed_lstm.cpp"), _declare, "RL2 trains with oneDNN's LSTM (slower)")
 
 
-def _load() -> ctypes.CDLL | None:
-    return KERNEL.get()
-
-
 def available() -> bool:
     """Whether the compiled LSTM is enabled and built (building it on the first call)."""
-    return _load() is not None
+    return KERNEL.get() is not None
 
 
 def applies(lstm: nn.LSTM, features: th.Tensor, states: tuple[th.Tensor, th.Tensor]) -> bool:
@@ -65,7 +61,7 @@ def _forward(
     rows: th.Tensor,
 ) -> tuple[th.Tensor, tuple[th.Tensor, ...], bool]:
     """The kernel's forward: the outputs in row order, what the backward needs, and whether x was dense."""
-    library = _load()
+    library = KERNEL.get()
     assert library is not None
     n_rows, in_dim = x.shape
     hidden = w_hh.shape[1]
@@ -101,7 +97,7 @@ class _PackedLSTM(th.autograd.Function):
 
     @staticmethod
     def backward(ctx: Any, grad_out: th.Tensor) -> tuple[th.Tensor | None, ...]:
-        library = _load()
+        library = KERNEL.get()
         assert library is not None
         x, w_hh, h0, c0, acts, cs, tcs, hs, alive, rows = ctx.saved_tensors
         grad_out = grad_out.contiguous()

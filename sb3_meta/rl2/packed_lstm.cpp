@@ -85,14 +85,20 @@ bool is_dense(int64_t n_values, const float* x) {
     return nonzero * 4 > n_values;
 }
 
+// The rows of x in packed order (row p is x[rows[p]]), for the matrix products of a dense input.
+std::vector<float> packed_rows(int n_rows, int in_dim, const int64_t* rows, const float* x) {
+    std::vector<float> xp(static_cast<size_t>(n_rows) * in_dim);
+    for (int p = 0; p < n_rows; ++p)
+        std::memcpy(&xp[static_cast<size_t>(p) * in_dim], x + rows[p] * in_dim, sizeof(float) * in_dim);
+    return xp;
+}
+
 // Z[p] = W_ih x[rows[p]] for every packed position p, skipping the zeros of x (w_t: W_ih transposed,
 // [in, 4H]) or, when x is dense, one matrix product over the gathered rows.
 void project(int n_rows, int in_dim, int g4, const int64_t* rows, const float* x, const float* w_ih,
              const float* w_t, bool dense, float* z) {
     if (dense) {
-        std::vector<float> xp(static_cast<size_t>(n_rows) * in_dim);
-        for (int p = 0; p < n_rows; ++p)
-            std::memcpy(&xp[static_cast<size_t>(p) * in_dim], x + rows[p] * in_dim, sizeof(float) * in_dim);
+        const std::vector<float> xp = packed_rows(n_rows, in_dim, rows, x);
         gemm(false, true, n_rows, g4, in_dim, 1.0f, xp.data(), in_dim, w_ih, in_dim, 0.0f, z, g4);
         return;
     }
@@ -113,9 +119,9 @@ void project(int n_rows, int in_dim, int g4, const int64_t* rows, const float* x
 
 extern "C" {
 
-// Forward. w_ih_t is W_ih transposed, [in, 4H] (the sparse projection reads it). acts [n_rows, 4H] receives the gate activations (i, f, g, o after their nonlinearities); cs, tcs,
-// hs [n_rows, H] the cell states, their tanh and the outputs, packed; out [n_rows, H] the outputs in
-// minibatch row order. bias [4H] is b_ih + b_hh (zeros for an LSTM without biases). *dense receives whether
+// Forward. w_ih_t is W_ih transposed, [in, 4H] (the sparse projection reads it). acts [n_rows, 4H] receives
+// the gate activations (i, f, g, o after their nonlinearities); cs, tcs, hs [n_rows, H] the cell states, their
+// tanh and the outputs, packed; out [n_rows, H] the outputs in minibatch row order. bias [4H] is b_ih + b_hh (zeros for an LSTM without biases). *dense receives whether
 // the input was treated as dense (the backward takes it).
 void packed_lstm_forward(int n_rows, int in_dim, int hidden, int n_steps, const int64_t* alive, const int64_t* rows,
                          const float* x, const float* h0, const float* c0, const float* w_ih, const float* w_ih_t,
@@ -174,9 +180,7 @@ void packed_lstm_backward(int n_rows, int in_dim, int hidden, int n_steps, int n
         for (int q = 0; q < g4; ++q) db[q] += dzp[q];
     }
     if (dense) {
-        std::vector<float> xp(static_cast<size_t>(n_rows) * in_dim);
-        for (int p = 0; p < n_rows; ++p)
-            std::memcpy(&xp[static_cast<size_t>(p) * in_dim], x + rows[p] * in_dim, sizeof(float) * in_dim);
+        const std::vector<float> xp = packed_rows(n_rows, in_dim, rows, x);
         gemm(true, false, g4, in_dim, n_rows, 1.0f, dz, g4, xp.data(), in_dim, 0.0f, dw_ih, in_dim);
         return;
     }
