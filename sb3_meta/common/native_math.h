@@ -30,12 +30,26 @@ inline float exp_approx(float x) {
 
 inline float sigmoid(float x) { return 1.0f / (1.0f + exp_approx(-x)); }
 
+// tanh(x) in float: a rational minimax approximation, odd degree 13 over even degree 6 in x on [-7.9053, 7.9053]
+// (Eigen's coefficients for its vectorised float tanh; beyond that range tanh is 1 in float). Measured against
+// float64 tanh: at most 4.6 float ulps from the exact value (torch's tanh: 0.5), and no cancellation near 0,
+// where it returns x below |x| < 4e-4 (tanh(x) = x within half an ulp there).
 inline float tanh_approx(float x) {
-    // tanh(x) = 1 - 2 / (1 + exp(2x)); below |x| < 2^-7 the odd Taylor series to x^5 is exact in float
-    const float big = 1.0f - 2.0f / (1.0f + exp_approx(2.0f * x));
-    const float x2 = x * x;
-    const float small = x * (1.0f + x2 * (-0.333333333f + x2 * 0.133333333f));
-    return std::fabs(x) < 0.0078125f ? small : big;
+    const float clamp = 7.90531110763549805f;
+    const float c = x < -clamp ? -clamp : (x > clamp ? clamp : x);
+    const float c2 = c * c;
+    float p = -2.76076847742355e-16f;
+    p = p * c2 + 2.00018790482477e-13f;
+    p = p * c2 - 8.60467152213735e-11f;
+    p = p * c2 + 5.12229709037114e-08f;
+    p = p * c2 + 1.48572235717979e-05f;
+    p = p * c2 + 6.37261928875436e-04f;
+    p = p * c2 + 4.89352455891786e-03f;
+    float q = 1.19825839466702e-06f;
+    q = q * c2 + 1.18534705686654e-04f;
+    q = q * c2 + 2.26843463243900e-03f;
+    q = q * c2 + 4.89352518554385e-03f;
+    return std::fabs(x) < 4e-4f ? x : c * p / q;
 }
 
 }  // namespace sb3_meta

@@ -30,6 +30,8 @@ def _declare(library: ctypes.CDLL) -> None:
     library.packed_lstm_forward.argtypes = [integer] * 4 + [pointer] * 15
     library.packed_lstm_backward.argtypes = [integer] * 5 + [pointer] * 11 + [integer] + [pointer] * 4
     library.packed_lstm_forward.restype = library.packed_lstm_backward.restype = None
+    library.tanh_forward.argtypes = [ctypes.c_int64, pointer, pointer]
+    library.tanh_forward.restype = None
 
 
 KERNEL = Kernel(Path(__file__).with_name("packed_lstm.cpp"), _declare, "RL2 trains with oneDNN's LSTM (slower)")
@@ -112,6 +114,37 @@ class _PackedLSTM(th.autograd.Function):
             *map(address, (dz, dw_ih, dw_hh, db)),
         )  # fmt: skip
         return None, dw_ih, dw_hh, db, None, None, None, None
+
+
+class _Tanh(th.autograd.Function):
+    @staticmethod
+    def forward(ctx: Any, x: th.Tensor) -> th.Tensor:
+        y = _tanh(x)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx: Any, grad_y: th.Tensor) -> th.Tensor:
+        (y,) = ctx.saved_tensors
+        return th.ops.aten.tanh_backward(grad_y, y)
+
+
+def _tanh(x: th.Tensor) -> th.Tensor:
+    library = KERNEL.get()
+    assert library is not None
+    x = x.contiguous()
+    y = th.empty_like(x)
+    library.tanh_forward(x.numel(), address(x), address(y))
+    return y
+
+
+def tanh(x: th.Tensor) -> th.Tensor:
+    """``torch.tanh(x)``, by the kernel's tanh for float32 on CPU (within 5 float ulps; torch's tanh takes 3.5
+    times its sigmoid on this project's CPU, 6 times the kernel's), else by torch. Its gradient is torch's
+    ``tanh_backward`` of the output, as ``torch.tanh``'s is; no second derivative (RL² needs none)."""
+    if x.dtype != th.float32 or x.device.type != "cpu" or not available():
+        return th.tanh(x)
+    return cast(th.Tensor, _Tanh.apply(x)) if x.requires_grad and th.is_grad_enabled() else _tanh(x)
 
 
 def _weights(lstm: nn.LSTM) -> tuple[th.Tensor, th.Tensor, th.Tensor]:

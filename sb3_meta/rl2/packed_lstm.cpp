@@ -199,4 +199,9 @@ void packed_lstm_backward(int n_rows, int in_dim, int hidden, int n_steps, int n
         for (int k = 0; k < in_dim; ++k) dw_ih[static_cast<size_t>(q) * in_dim + k] = dw_t[static_cast<size_t>(k) * g4 + q];
 }
 
+// y = tanh(x), elementwise, n floats (RL²'s heads: torch's tanh takes 3.5 times its sigmoid on this CPU).
+void tanh_forward(int64_t n, const float* __restrict__ x, float* __restrict__ y) {
+    for (int64_t i = 0; i < n; ++i) y[i] = sb3_meta::tanh_approx(x[i]);
+}
+
 }  // extern "C"

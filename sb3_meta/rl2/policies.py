@@ -24,6 +24,7 @@ from sb3_contrib.common.recurrent.policies import (
 )
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
 from stable_baselines3.common.distributions import CategoricalDistribution, DiagGaussianDistribution
+from stable_baselines3.common.torch_layers import MlpExtractor
 from torch import nn
 from torch.nn import functional as F
 
@@ -113,8 +114,9 @@ def lstm_step(
 
 def run_layers(module: nn.Module, x: th.Tensor) -> th.Tensor:
     """``module(x)`` for a ``Linear`` or a ``Sequential`` of layers, calling the functions their ``forward``
-    calls (``F.linear``, ``torch.tanh``, ``F.relu``) without ``nn.Module.__call__``: the same floats, less
-    Python per collection step (other layers are called as modules)."""
+    calls (``F.linear``, ``F.relu``) without ``nn.Module.__call__``, less Python per step (other layers are
+    called as modules). ``Tanh`` layers take :func:`~sb3_meta.rl2.native_lstm.tanh` (the compiled LSTM's
+    tanh where it is built, within 5 float ulps of torch's; torch's exactly where it is not)."""
     layers = module if isinstance(module, nn.Sequential) else (module,)
     for layer in layers:
         kind = type(layer)
@@ -122,7 +124,7 @@ def run_layers(module: nn.Module, x: th.Tensor) -> th.Tensor:
             linear = cast(nn.Linear, layer)
             x = F.linear(x, linear.weight, linear.bias)
         elif kind is nn.Tanh:
-            x = th.tanh(x)
+            x = native_lstm.tanh(x)
         elif kind is nn.ReLU:
             x = F.relu(x, inplace=cast(nn.ReLU, layer).inplace)
         else:
@@ -153,8 +155,15 @@ class FastRecurrentPolicyMixin:
         else:
             assert policy.critic is not None
             latent_vf = policy.critic(vf_features)
-        distribution = policy._get_action_dist_from_latent(policy.mlp_extractor.forward_actor(latent_pi))
-        values = policy.value_net(policy.mlp_extractor.forward_critic(latent_vf))
+        extractor = policy.mlp_extractor
+        kind = type(extractor)
+        if kind.forward_actor is MlpExtractor.forward_actor and kind.forward_critic is MlpExtractor.forward_critic:
+            latent_pi = run_layers(extractor.policy_net, latent_pi)  # what they call, with the compiled tanh
+            latent_vf = run_layers(extractor.value_net, latent_vf)
+        else:
+            latent_pi, latent_vf = extractor.forward_actor(latent_pi), extractor.forward_critic(latent_vf)
+        distribution = policy._get_action_dist_from_latent(latent_pi)
+        values = run_layers(policy.value_net, latent_vf)
         return values, distribution.log_prob(actions), distribution.entropy()
 
     def _features(self, obs: Any) -> tuple[th.Tensor, th.Tensor]:

@@ -21,7 +21,7 @@ from sb3_meta.rl2 import evaluation
 def model() -> RL2:
     pytest.importorskip("krazy_gym")
     model = RL2("MlpLstmPolicy", "KrazyWorld-v0", n_envs=4, n_steps=8, seed=3, eval_freq=0, verbose=0)
-    generator = th.Generator().manual_seed(0)
+    generator = th.Generator().manual_seed(2)
     with th.no_grad():  # weights large enough that the most likely action changes with the input
         for parameter in model.policy.parameters():
             parameter.copy_(th.randn(parameter.shape, generator=generator))

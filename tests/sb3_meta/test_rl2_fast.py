@@ -249,13 +249,18 @@ def test_a_changed_process_sequence_keeps_sb3_contribs_paths() -> None:
     ).policy.supports_fused_collection()
 
 
-def test_heads_without_module_calls_are_the_same_floats() -> None:
+@pytest.mark.parametrize("kernel", ["torch", "compiled"])
+def test_heads_without_module_calls_compute_the_modules(kernel: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(native_lstm.KERNEL, "enabled", kernel == "compiled")
     th.manual_seed(0)
     layers = th.nn.Sequential(
         th.nn.Linear(8, 16), th.nn.Tanh(), th.nn.Linear(16, 16), th.nn.ReLU(), th.nn.LayerNorm(16), th.nn.Linear(16, 3)
     )
     x = th.randn(64, 8)
-    assert th.equal(run_layers(layers, x), layers(x))
+    if kernel == "torch":  # torch's own functions: the same floats
+        assert th.equal(run_layers(layers, x), layers(x))
+    else:  # the compiled tanh: within a few float ulps
+        th.testing.assert_close(run_layers(layers, x), layers(x), rtol=1e-6, atol=1e-6)
     assert th.equal(run_layers(layers[0], x), layers[0](x))
     assert not th.equal(run_layers(layers[:-1], x)[:, :3], layers(x))  # the comparison sees a missing layer
 

@@ -111,6 +111,23 @@ def test_compiled_lstm_saturates_without_overflow() -> None:
     assert all(bool(th.isfinite(grad).all()) for grad in grads)
 
 
+def test_compiled_tanh_is_within_five_ulps_and_has_torchs_gradient() -> None:
+    assert native_lstm.available(), native_lstm.KERNEL.error
+    x = th.cat((th.linspace(-12.0, 12.0, 200_001), th.logspace(-9, 0, 20_001), -th.logspace(-9, 0, 20_001)))
+    exact = th.tanh(x.double())
+    ulp = (th.nextafter(exact.float().abs(), th.tensor(float("inf"))) - exact.float().abs()).double()
+    got = native_lstm.tanh(x)
+    assert float(((got.double() - exact).abs() / ulp).max()) <= 5.0
+    assert not th.equal(got, th.tanh(x))  # the kernel's, not torch's, was measured
+    leaf = th.randn(33, 7, requires_grad=True)
+    weights = th.randn(33, 7)
+    (native_lstm.tanh(leaf) * weights).sum().backward()
+    assert leaf.grad is not None
+    th.testing.assert_close(leaf.grad, weights * (1 - native_lstm.tanh(leaf.detach()) ** 2), rtol=1e-6, atol=1e-7)
+    assert native_lstm.tanh(x.double()).dtype == th.float64  # other dtypes keep torch's tanh
+    assert th.equal(native_lstm.tanh(x.double()), th.tanh(x.double()))
+
+
 def test_inputs_that_want_a_gradient_keep_nn_lstm() -> None:
     lstm = th.nn.LSTM(3, 4)
     states = (th.zeros(1, 2, 4), th.zeros(1, 2, 4))
