@@ -253,8 +253,10 @@ class FastRecurrentPolicyMixin:
         and their log-probabilities."""
         policy = cast(RecurrentActorCriticPolicy, self)
         if isinstance(policy.action_dist, CategoricalDistribution):
-            logits = head - head.logsumexp(dim=-1, keepdim=True)
-            probs = th.softmax(logits, dim=-1)
+            # SB3's distribution normalises the logits by logsumexp and samples from their softmax: the same
+            # values (to float rounding: log-probabilities within ~1e-7) at a quarter of the cost
+            logits = th.log_softmax(head, dim=-1)
+            probs = logits.exp()
             actions = probs.argmax(dim=-1, keepdim=True) if deterministic else th.multinomial(probs, 1, True)
             log_prob = logits.gather(-1, actions).squeeze(-1)
             actions = actions.squeeze(-1)
