@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import ctypes
 import weakref
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
 
@@ -31,7 +33,8 @@ def _declare(library: ctypes.CDLL) -> None:
     library.packed_lstm_backward.argtypes = [integer] * 5 + [pointer] * 11 + [integer] + [pointer] * 4
     library.packed_lstm_forward.restype = library.packed_lstm_backward.restype = None
     library.tanh_forward.argtypes = [ctypes.c_int64, pointer, pointer]
-    library.tanh_forward.restype = None
+    library.policy_step.argtypes = [integer] * 3 + [pointer] * 20 + [integer]
+    library.tanh_forward.restype = library.policy_step.restype = None
 
 
 KERNEL = Kernel(Path(__file__).with_name("packed_lstm.cpp"), _declare, "RL2 trains with oneDNN's LSTM (slower)")
@@ -206,3 +209,140 @@ def packed_lstm(
     h0, c0 = (state[0].contiguous() for state in states)
     out: th.Tensor = _PackedLSTM.apply(x.contiguous(), *_weights(lstm), h0, c0, alive, rows)
     return out
+
+
+_ACTIVATIONS: dict[type[nn.Module], int] = {nn.Tanh: 1, nn.ReLU: 2}
+
+
+def head_layers(modules: Sequence[nn.Module]) -> list[tuple[nn.Linear, int]] | None:
+    """The ``Linear`` layers of a chain of modules (each a ``Linear`` or a ``Sequential``), each with the code of
+    the activation that follows it (0 none, 1 ``Tanh``, 2 ``ReLU``); ``None`` if the chain has other layers."""
+    layers: list[list[Any]] = []
+    for module in modules:
+        for layer in module if type(module) is nn.Sequential else (module,):
+            kind = type(layer)
+            if kind is nn.Linear:
+                layers.append([layer, 0])
+            elif kind in _ACTIVATIONS and layers and layers[-1][1] == 0:
+                layers[-1][1] = _ACTIVATIONS[kind]
+            else:
+                return None
+    return [(layer, code) for layer, code in layers] if layers else None
+
+
+def _layers(chains: tuple[tuple[nn.Module, ...], ...]) -> tuple[nn.Module, ...]:
+    """The layers of the chains, each ``Sequential`` opened (its ``_modules``: no ``__getattr__`` per layer)."""
+    return tuple(
+        layer
+        for chain in chains
+        for module in chain
+        for layer in (module._modules.values() if type(module) is nn.Sequential else (module,))
+    )
+
+
+@dataclass
+class StepPlan:
+    """The heads of :func:`policy_step` as the kernel reads them: the layers' shapes, parameter addresses and
+    activations, and workspace per batch size. Valid while the parameters keep their storage
+    (:meth:`current`): optimizer steps and ``load_state_dict`` change values in place, which the kernel reads."""
+
+    lstm: nn.LSTM
+    layers: tuple[nn.Module, ...]
+    heads: tuple[list[tuple[nn.Linear, int]], list[tuple[nn.Linear, int]]]
+    parameters: tuple[th.Tensor, ...] = ()
+    keys: tuple[int, ...] = ()
+    arguments: tuple[Any, ...] = ()
+    widths: tuple[int, int] = (0, 0)
+    widest: int = 1
+    workspace: dict[int, tuple[th.Tensor, ...]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        layers = [pair for head in self.heads for pair in head]
+        self.parameters = tuple(p for linear, _ in layers for p in (linear.weight, linear.bias) if p is not None)
+        self.keys = tuple(p.data_ptr() for p in self.parameters)
+        dims = [d for head in self.heads for d in (self.lstm.hidden_size, *(linear.out_features for linear, _ in head))]
+        self.widths = (self.heads[0][-1][0].out_features, self.heads[1][-1][0].out_features)
+        self.widest = max([1] + [linear.out_features for head in self.heads for linear, _ in head[:-1]])
+        self.arguments = (
+            (ctypes.c_int * 2)(*map(len, self.heads)),
+            (ctypes.c_int * len(dims))(*dims),
+            (ctypes.c_void_p * len(layers))(*(linear.weight.data_ptr() for linear, _ in layers)),
+            (ctypes.c_void_p * len(layers))(*(None if lin.bias is None else lin.bias.data_ptr() for lin, _ in layers)),
+            (ctypes.c_int * len(layers))(*(code for _, code in layers)),
+        )
+
+    def current(self, lstm: nn.LSTM, chains: tuple[tuple[nn.Module, ...], tuple[nn.Module, ...]]) -> bool:
+        """Whether the plan is for these modules (down to the layers of a ``Sequential``) and their parameters are
+        where it found them."""
+        return (
+            lstm is self.lstm
+            and _layers(chains) == self.layers
+            and tuple(p.data_ptr() for p in self.parameters) == self.keys
+            and len(self.lstm._flat_weights) == 4  # the LSTM was not changed to one without biases
+        )
+
+    def scratch(self, n: int, like: th.Tensor) -> tuple[th.Tensor, ...]:
+        if n not in self.workspace:
+            hidden = self.lstm.hidden_size
+            sizes = ((n, 4 * hidden), (n, hidden), (n, hidden), (2, n, self.widest))
+            self.workspace[n] = tuple(like.new_empty(size) for size in sizes)
+        return self.workspace[n]
+
+
+_PLANS: weakref.WeakKeyDictionary[nn.Module, StepPlan] = weakref.WeakKeyDictionary()
+
+
+def step_plan(
+    owner: nn.Module, lstm: nn.LSTM, actor: tuple[nn.Module, ...], critic: tuple[nn.Module, ...]
+) -> StepPlan | None:
+    """The :class:`StepPlan` of ``owner``'s ``lstm`` and of the ``actor`` and ``critic`` heads that both read its
+    output (chains of ``Linear`` layers with ``Tanh`` or ``ReLU``, float32 on CPU), kept while it is current;
+    ``None`` where :func:`policy_step` does not apply (the LSTM as in :func:`applies`)."""
+    plan = _PLANS.get(owner)
+    if plan is not None and plan.current(lstm, (actor, critic)):
+        return plan
+    weight = lstm.weight_ih_l0
+    plain = lstm.num_layers == 1 and not lstm.bidirectional and lstm.proj_size == 0 and not lstm.batch_first
+    if not plain or weight.dtype != th.float32 or weight.device.type != "cpu" or not available():
+        return None
+    actor_layers, critic_layers = head_layers(actor), head_layers(critic)
+    if actor_layers is None or critic_layers is None:
+        return None
+    parameters = [p for head in (actor_layers, critic_layers) for linear, _ in head for p in linear.parameters()]
+    if not all(p.dtype == th.float32 and p.device.type == "cpu" and p.is_contiguous() for p in parameters):
+        return None
+    plan = StepPlan(lstm, _layers((actor, critic)), (actor_layers, critic_layers))
+    _PLANS[owner] = plan
+    return plan
+
+
+@th.no_grad()
+def policy_step(
+    plan: StepPlan, x: th.Tensor, states: tuple[th.Tensor, th.Tensor], keep: th.Tensor | None
+) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+    """One collection step in one call: ``plan.lstm``'s update on ``x [n, input_size]`` from ``states``
+    (``[1, n, hidden]`` each, multiplied by ``keep [n]`` first unless it is ``None``), then both heads on its
+    output (see :func:`applies` for the LSTM). The compiled LSTM's and tanh's floats.
+
+    :return: the new hidden and cell states ``[n, hidden]`` and the actor's and critic's outputs
+    """
+    library = KERNEL.get()
+    assert library is not None
+    n = x.shape[0]
+    hidden = plan.lstm.hidden_size
+    x = x.contiguous()
+    h0, c0 = (state[0].contiguous() for state in states)
+    h, c = x.new_empty(n, hidden), x.new_empty(n, hidden)
+    actor, critic = x.new_empty(n, plan.widths[0]), x.new_empty(n, plan.widths[1])
+    acts, tcs, hs, work = plan.scratch(n, x)
+    outputs = (ctypes.c_void_p * 2)(actor.data_ptr(), critic.data_ptr())
+    keep = None if keep is None else keep.contiguous()
+    library.policy_step(
+        n, x.shape[1], hidden,
+        address(x), address(h0), address(c0), None if keep is None else address(keep),
+        *map(address, _step_weights(plan.lstm)),
+        *map(address, (h, c, acts, tcs, hs)),
+        *plan.arguments,
+        outputs, address(work), plan.widest,
+    )  # fmt: skip
+    return h, c, actor, critic

@@ -93,8 +93,18 @@ std::vector<float> packed_rows(int n_rows, int in_dim, const int64_t* rows, cons
     return xp;
 }
 
+// Eight floats in one vector (GCC's vector extension: AVX's registers here, whatever SIMD the target has).
+typedef float v8 __attribute__((vector_size(32)));
+
+inline v8 load8(const float* p) {
+    v8 v;
+    std::memcpy(&v, p, sizeof v);
+    return v;
+}
+
 // Z[p] = W_ih x[rows[p]] for every packed position p, skipping the zeros of x (w_t: W_ih transposed,
-// [in, 4H]) or, when x is dense, one matrix product over the gathered rows.
+// [in, 4H]) or, when x is dense, one matrix product over the gathered rows. The sparse sum keeps 64 outputs
+// in registers while it adds the non-zero inputs' weight rows, so Z is written once.
 void project(int n_rows, int in_dim, int g4, const int64_t* rows, const float* x, const float* w_ih,
              const float* w_t, bool dense, float* z) {
     if (dense) {
@@ -102,15 +112,31 @@ void project(int n_rows, int in_dim, int g4, const int64_t* rows, const float* x
         gemm(false, true, n_rows, g4, in_dim, 1.0f, xp.data(), in_dim, w_ih, in_dim, 0.0f, z, g4);
         return;
     }
+    std::vector<int> index(in_dim);
+    std::vector<float> value(in_dim);
     for (int p = 0; p < n_rows; ++p) {
         float* zp = z + static_cast<size_t>(p) * g4;
-        std::memset(zp, 0, sizeof(float) * g4);
         const float* xr = x + rows[p] * in_dim;
-        for (int k = 0; k < in_dim; ++k) {
-            const float v = xr[k];
-            if (v == 0.0f) continue;
-            const float* w = w_t + static_cast<size_t>(k) * g4;
-            for (int q = 0; q < g4; ++q) zp[q] += v * w[q];
+        int count = 0;
+        for (int k = 0; k < in_dim; ++k) {  // the non-zeros, without a branch per input
+            index[count] = k;
+            value[count] = xr[k];
+            count += xr[k] != 0.0f;
+        }
+        int q0 = 0;
+        for (; q0 + 64 <= g4; q0 += 64) {
+            v8 acc[8] = {};
+            for (int e = 0; e < count; ++e) {
+                const float* w = w_t + static_cast<size_t>(index[e]) * g4 + q0;
+                const float v = value[e];
+                for (int i = 0; i < 8; ++i) acc[i] += v * load8(w + 8 * i);
+            }
+            std::memcpy(zp + q0, acc, sizeof acc);
+        }
+        for (int q = q0; q < g4; ++q) {
+            float sum = 0.0f;
+            for (int e = 0; e < count; ++e) sum += value[e] * w_t[static_cast<size_t>(index[e]) * g4 + q];
+            zp[q] = sum;
         }
     }
 }
@@ -197,6 +223,62 @@ void packed_lstm_backward(int n_rows, int in_dim, int hidden, int n_steps, int n
     }
     for (int q = 0; q < g4; ++q)
         for (int k = 0; k < in_dim; ++k) dw_ih[static_cast<size_t>(q) * in_dim + k] = dw_t[static_cast<size_t>(k) * g4 + q];
+}
+
+// One collection step of an LSTM policy whose actor and critic heads both read the LSTM's output (RL²'s
+// shared-LSTM critic): the LSTM update, then each head's layers. States h0, c0 [n, H] are multiplied by keep
+// [n] first unless keep is null (episode starts). The new states go to h, c [n, H]; acts [n, 4H], tcs [n, H]
+// and hs [n, H] are workspace. Head b (0: actor, 1: critic) has n_layers[b] layers; its layer l maps dims[b][l]
+// to dims[b][l + 1] with weight [out, in] (row-major, nn.Linear's), bias [out] or null, and activation act
+// (0 none, 1 tanh, 2 relu). Layers are listed actor first; the heads' outputs go to out[0] [n, last actor
+// dim] and out[1] [n, last critic dim]; work [2, n, widest layer] is workspace.
+void policy_step(int n, int in_dim, int hidden, const float* x, const float* h0, const float* c0, const float* keep,
+                 const float* w_ih, const float* w_ih_t, const float* w_hh, const float* bias, float* h, float* c,
+                 float* acts, float* tcs, float* hs, const int* n_layers, const int* dims, const float* const* weights,
+                 const float* const* biases, const int* activations, float* const* out, float* work, int widest) {
+    const int H = hidden;
+    std::vector<int64_t> rows(n);
+    for (int j = 0; j < n; ++j) rows[j] = j;
+    const int64_t alive = n;
+    std::vector<float> kept;
+    if (keep != nullptr) {
+        kept.resize(static_cast<size_t>(2) * n * H);
+        for (int j = 0; j < n; ++j)
+            for (int k = 0; k < H; ++k) {
+                kept[static_cast<size_t>(j) * H + k] = keep[j] * h0[static_cast<size_t>(j) * H + k];
+                kept[static_cast<size_t>(n + j) * H + k] = keep[j] * c0[static_cast<size_t>(j) * H + k];
+            }
+        h0 = kept.data();
+        c0 = kept.data() + static_cast<size_t>(n) * H;
+    }
+    int dense = 0;
+    packed_lstm_forward(n, in_dim, H, 1, &alive, rows.data(), x, h0, c0, w_ih, w_ih_t, w_hh, bias, &dense, acts, c,
+                        tcs, hs, h);
+    int layer = 0, dim = 0;
+    for (int b = 0; b < 2; ++b) {
+        const float* input = h;
+        int in = H;
+        ++dim;  // dims[dim - 1] is the head's input width, H
+        for (int l = 0; l < n_layers[b]; ++l, ++layer, ++dim) {
+            const int width = dims[dim];
+            float* y = l + 1 == n_layers[b] ? out[b] : work + static_cast<size_t>(l % 2) * n * widest;
+            const float* bl = biases[layer];
+            for (int j = 0; j < n; ++j) {
+                float* yj = y + static_cast<size_t>(j) * width;
+                if (bl != nullptr) std::memcpy(yj, bl, sizeof(float) * width);
+                else std::memset(yj, 0, sizeof(float) * width);
+            }
+            gemm(false, true, n, width, in, 1.0f, input, in, weights[layer], in, 1.0f, y, width);
+            const int64_t count = static_cast<int64_t>(n) * width;
+            if (activations[layer] == 1) {
+                for (int64_t q = 0; q < count; ++q) y[q] = tanh_approx(y[q]);
+            } else if (activations[layer] == 2) {
+                for (int64_t q = 0; q < count; ++q) y[q] = y[q] > 0.0f ? y[q] : 0.0f;
+            }
+            input = y;
+            in = width;
+        }
+    }
 }
 
 // y = tanh(x), elementwise, n floats (RL²'s heads: torch's tanh takes 3.5 times its sigmoid on this CPU).

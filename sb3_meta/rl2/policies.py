@@ -204,6 +204,13 @@ class FastRecurrentPolicyMixin:
         pi_features, vf_features = self._features(obs)
         states_pi = cast(tuple[th.Tensor, th.Tensor], lstm_states.pi)
         states_vf = cast(tuple[th.Tensor, th.Tensor], lstm_states.vf)
+        plan = self._step_plan(pi_features, states_pi)
+        if plan is not None:  # the LSTM and both heads in one compiled call
+            keep = None if episode_starts is None else 1.0 - episode_starts
+            h, c, head, values = native_lstm.policy_step(plan, pi_features, states_pi, keep)
+            actions, log_prob = self._draw(head)
+            states = (h.unsqueeze(0), c.unsqueeze(0))
+            return actions, values, log_prob, RNNStates(states, states)
         if episode_starts is not None:
             keep = (1.0 - episode_starts).view(1, -1, 1)
             states_pi = (keep * states_pi[0], keep * states_pi[1])
@@ -222,6 +229,27 @@ class FastRecurrentPolicyMixin:
         head = run_layers(policy.action_net, run_layers(policy.mlp_extractor.policy_net, latent_pi))
         actions, log_prob = self._draw(head)
         return actions, values, log_prob, RNNStates(states_pi, states_vf)
+
+    def _step_plan(self, features: th.Tensor, states: tuple[th.Tensor, th.Tensor]) -> native_lstm.StepPlan | None:
+        """The compiled step's plan where it applies: a shared LSTM (the critic reads the actor's), SB3's
+        ``MlpExtractor`` of ``Linear`` layers with ``Tanh`` or ``ReLU``, float32 on CPU, the compiled LSTM
+        available. (The modules are read from ``_modules``: ``nn.Module.__getattr__`` costs a microsecond.)"""
+        policy = cast(RecurrentActorCriticPolicy, self)
+        if not policy.shared_lstm or features.dtype != th.float32 or features.device.type != "cpu":
+            return None
+        if states[0].dtype != th.float32 or states[0].device.type != "cpu":
+            return None
+        modules = cast(dict[str, nn.Module], policy._modules)
+        extractor = modules["mlp_extractor"]
+        kind = type(extractor)
+        if kind.forward_actor is not MlpExtractor.forward_actor:  # type: ignore[attr-defined]
+            return None
+        if kind.forward_critic is not MlpExtractor.forward_critic:  # type: ignore[attr-defined]
+            return None
+        nets = cast(dict[str, nn.Module], extractor._modules)
+        actor = (nets["policy_net"], modules["action_net"])
+        critic = (nets["value_net"], modules["value_net"])
+        return native_lstm.step_plan(self, modules["lstm_actor"], actor, critic)  # type: ignore[arg-type]
 
     @th.no_grad()
     def act_step(

@@ -1,18 +1,22 @@
-"""RL²'s compiled LSTM (sb3_meta/rl2/packed_lstm.cpp) against nn.LSTM (oneDNN), and its fallback."""
+"""RL²'s compiled LSTM (sb3_meta/rl2/packed_lstm.cpp) against nn.LSTM (oneDNN), its fallback, its tanh, and the
+compiled collection step against the torch step."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import torch as th
+from gymnasium import spaces
+from sb3_contrib.common.recurrent.type_aliases import RNNStates
 
 from sb3_meta.common import native
 from sb3_meta.common.native import Kernel
 from sb3_meta.rl2 import native_lstm
 from sb3_meta.rl2.buffers import sequence_layout
-from sb3_meta.rl2.policies import lstm_over_layout
+from sb3_meta.rl2.policies import MlpLstmPolicy, lstm_over_layout
 
 
 def sequences(n_rows: int, n_seq: int, seed: int) -> np.ndarray:
@@ -172,3 +176,89 @@ def one_step_reference() -> th.Tensor:
     lstm, x, states, _, _ = one_step_case()
     with th.no_grad():
         return lstm(x.unsqueeze(1), states)[0][0]
+
+
+SHARED = dict(shared_lstm=True, enable_critic_lstm=False)
+HEADS = {
+    "tanh 2x32": dict(net_arch=[32, 32]),
+    "relu, unequal heads": dict(net_arch=dict(pi=[24], vf=[16, 8]), activation_fn=th.nn.ReLU),
+    "no hidden layers": dict(net_arch=[]),
+}
+
+
+def shared_policy(action_space: spaces.Space, **kwargs: Any) -> MlpLstmPolicy:
+    observation_space = spaces.Box(-1.0, 1.0, (23,), np.float32)
+    # hidden 20: 80 gate rows, so the sparse projection runs one block of 64 and a tail of 16
+    policy = MlpLstmPolicy(observation_space, action_space, lambda _: 1e-3, lstm_hidden_size=20, **SHARED, **kwargs)
+    with th.no_grad():
+        if isinstance(action_space, spaces.Box):
+            policy.log_std.copy_(th.linspace(-0.5, 0.5, action_space.shape[0]))
+    return policy
+
+
+def torch_and_compiled_steps(policy: MlpLstmPolicy, obs: th.Tensor, states: RNNStates, starts: th.Tensor | None) -> Any:
+    """collect_step by torch's heads (the plan refused) and by the compiled step, from the same random state."""
+    steps = []
+    for compiled in (False, True):
+        th.manual_seed(11)
+        if compiled:
+            assert policy._step_plan(obs, states.pi) is not None
+            steps.append(policy.collect_step(obs, states, starts))
+        else:
+            with pytest.MonkeyPatch.context() as patch:
+                patch.setattr(policy, "_step_plan", lambda *_: None)
+                steps.append(policy.collect_step(obs, states, starts))
+    return steps
+
+
+def assert_same_step(got: Any, want: Any) -> None:
+    assert th.equal(got[0], want[0])  # the same random draws give the same actions
+    for mine, theirs in zip((*got[1:3], *got[3].pi, *got[3].vf), (*want[1:3], *want[3].pi, *want[3].vf), strict=True):
+        assert mine.shape == theirs.shape
+        th.testing.assert_close(mine, theirs, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("dense", [False, True], ids=["sparse input", "dense input"])
+@pytest.mark.parametrize("heads", HEADS.values(), ids=HEADS.keys())
+@pytest.mark.parametrize(
+    "action_space", [spaces.Discrete(5), spaces.Box(-1.0, 1.0, (3,), np.float32)], ids=["discrete", "box"]
+)
+def test_compiled_collection_step_computes_the_torch_step(action_space: spaces.Space, heads: dict, dense: bool) -> None:
+    th.manual_seed(0)
+    policy = shared_policy(action_space, **heads)
+    obs = inputs(9, 23, dense, seed=2)
+    states = RNNStates(*[(0.5 * th.randn(1, 9, 20), 0.5 * th.randn(1, 9, 20))] * 2)
+    for starts in (None, th.tensor([1.0, 0, 0, 1, 0, 0, 0, 0, 1])):
+        want, got = torch_and_compiled_steps(policy, obs, states, starts)
+        assert_same_step(got, want)
+    assert not th.allclose(got[3].pi[0][0, 1], states.pi[0][0, 1])
+
+
+def test_compiled_collection_step_follows_the_parameters() -> None:
+    th.manual_seed(0)
+    policy = shared_policy(spaces.Discrete(4), net_arch=[16])
+    obs = inputs(6, 23, dense=False, seed=4)
+    states = RNNStates(*[(th.randn(1, 6, 20), th.randn(1, 6, 20))] * 2)
+    before = torch_and_compiled_steps(policy, obs, states, None)[1]
+    policy.load_state_dict({name: 1.5 * value for name, value in policy.state_dict().items()})  # in place
+    want, got = torch_and_compiled_steps(policy, obs, states, None)
+    assert_same_step(got, want)
+    assert not th.allclose(got[1], before[1])
+    policy.value_net = th.nn.Linear(16, 1)  # a new module: a new plan
+    want, got = torch_and_compiled_steps(policy, obs, states, None)
+    assert_same_step(got, want)
+    policy.mlp_extractor.policy_net[0] = th.nn.Linear(20, 16)
+    want, got = torch_and_compiled_steps(policy, obs, states, None)
+    assert_same_step(got, want)
+
+
+def test_the_compiled_collection_step_needs_a_shared_lstm_and_plain_heads() -> None:
+    obs, states = th.zeros(2, 23), (th.zeros(1, 2, 20), th.zeros(1, 2, 20))
+    assert shared_policy(spaces.Discrete(3))._step_plan(obs, states) is not None
+    observation_space, actions = spaces.Box(-1.0, 1.0, (23,), np.float32), spaces.Discrete(3)
+    own_critic = MlpLstmPolicy(observation_space, actions, lambda _: 1e-3, lstm_hidden_size=20)
+    assert own_critic._step_plan(obs, states) is None
+    layer_norm = shared_policy(spaces.Discrete(3), net_arch=[8])
+    layer_norm.mlp_extractor.policy_net.append(th.nn.LayerNorm(8))
+    assert layer_norm._step_plan(obs, states) is None
+    assert shared_policy(spaces.Discrete(3))._step_plan(obs.double(), states) is None
