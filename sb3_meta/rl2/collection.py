@@ -13,6 +13,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_meta.rl2 import native_lstm
 from sb3_meta.rl2.policies import FastRecurrentPolicyMixin
 
 if TYPE_CHECKING:
@@ -45,6 +46,7 @@ def collect_rollouts_fused(
     assert isinstance(rollout_buffer, RecurrentRolloutBuffer | RecurrentDictRolloutBuffer)
     assert model._last_obs is not None and model._last_lstm_states is not None
     policy.set_training_mode(False)
+    native_lstm.forget_step_weights(policy)  # an update since the last rollout may have bypassed the version counters
     n_steps = 0
     rollout_buffer.reset()
     callback.on_rollout_start()

@@ -13,6 +13,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_meta.common.evaluation import MetaEvalReport, heuristics_from_episode_stats
 from sb3_meta.common.wrappers.vec_trial import next_task_setter
+from sb3_meta.rl2 import native_lstm
 from sb3_meta.rl2.collection import fused_collection_applies
 
 MAX_TRIAL_STEPS = 1_000_000
@@ -90,6 +91,8 @@ def run_trials(
     tasks = list(tasks)
     if not tasks:
         raise ValueError("run_trials needs at least one task")
+    if isinstance(getattr(model, "policy", None), th.nn.Module):
+        native_lstm.forget_step_weights(model.policy)  # the weights may have changed since the last steps
     set_next_task = next_task_setter(venv) if queue else None
     if set_next_task is None:
         n = venv.num_envs

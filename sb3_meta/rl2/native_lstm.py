@@ -168,8 +168,9 @@ _STEP_WEIGHTS = weakref.WeakKeyDictionary()
 
 def _step_weights(lstm: nn.LSTM) -> _Weights:
     """W_ih, W_ih transposed, W_hh and the summed biases, kept while the parameters are unchanged: torch's
-    version counters see every in-place change (an optimizer step, ``load_state_dict``) except one made
-    through ``.data``, which bypasses them, as it bypasses autograd's own checks."""
+    version counters see most in-place changes (an optimizer step, ``load_state_dict``), not one made through
+    ``.data`` nor the step of a fused optimizer (``torch.optim.Adam(fused=True)`` leaves them as they are), so
+    collection and evaluation also drop the kept copies when they start (:func:`forget_step_weights`)."""
     versions = tuple((p.data_ptr(), p._version) for p in lstm.parameters())
     cached = _STEP_WEIGHTS.get(lstm)
     if cached is None or cached[0] != versions:
@@ -177,6 +178,14 @@ def _step_weights(lstm: nn.LSTM) -> _Weights:
         cached = versions, (w_ih, w_ih.t().contiguous(), w_hh, bias)
         _STEP_WEIGHTS[lstm] = cached
     return cached[1]
+
+
+def forget_step_weights(module: nn.Module) -> None:
+    """Drop the weights :func:`lstm_step` keeps for the LSTMs in ``module``: its parameters may have changed
+    without a version counter seeing it (RL²'s collection and evaluation call it first)."""
+    for child in module.modules():
+        if isinstance(child, nn.LSTM):
+            _STEP_WEIGHTS.pop(child, None)
 
 
 @th.no_grad()

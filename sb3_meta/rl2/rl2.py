@@ -35,6 +35,7 @@ from sb3_meta.rl2.checks import (
     is_env_factory,
     is_monitored,
     with_critic_memory,
+    with_fused_adam,
 )
 from sb3_meta.rl2.collection import collect_rollouts_fused, fused_collection_applies
 from sb3_meta.rl2.evaluation import EVAL_TRIAL_SEED, run_trials, trial_report
@@ -112,7 +113,9 @@ class RL2(CheckpointMixin, RecurrentPPO):
     :param stats_window_size: window for the rollout logging (trial returns, trial lengths)
     :param tensorboard_log: tensorboard log folder (None: no tensorboard)
     :param policy_kwargs: keyword arguments of the policy (``lstm_hidden_size``, ``n_lstm_layers``, ...);
-        unless it sets ``shared_lstm`` or ``enable_critic_lstm``, the critic reads the actor's LSTM
+        unless it sets ``shared_lstm`` or ``enable_critic_lstm``, the critic reads the actor's LSTM; unless it sets
+        ``optimizer_class`` or ``optimizer_kwargs``, the optimizer is torch's fused Adam (SB3's Adam, ``eps=1e-5``,
+        in one kernel)
     :param verbose: 0 silent, 1 info, 2 debug
     :param seed: seed of the random generators (sub-env ``i`` of a built env gets ``seed + i``)
     :param device: torch device
@@ -204,7 +207,7 @@ class RL2(CheckpointMixin, RecurrentPPO):
             target_kl=target_kl,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
-            policy_kwargs=with_critic_memory(policy_kwargs),
+            policy_kwargs=with_fused_adam(with_critic_memory(policy_kwargs)),
             verbose=verbose,
             seed=seed,
             device=device,

@@ -3,6 +3,7 @@ compiled collection step against the torch step."""
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 from typing import Any
 
@@ -11,10 +12,14 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
+from stable_baselines3.common.env_util import make_vec_env
 
+from sb3_meta import RL2
 from sb3_meta.common import native
+from sb3_meta.common.envs.bandit import HiddenArmBanditEnv
 from sb3_meta.common.native import Kernel
-from sb3_meta.rl2 import native_lstm
+from sb3_meta.common.wrappers import TrialWrapper
+from sb3_meta.rl2 import evaluation, native_lstm
 from sb3_meta.rl2.buffers import sequence_layout
 from sb3_meta.rl2.policies import MlpLstmPolicy, lstm_over_layout
 
@@ -262,3 +267,69 @@ def test_the_compiled_collection_step_needs_a_shared_lstm_and_plain_heads() -> N
     layer_norm.mlp_extractor.policy_net.append(th.nn.LayerNorm(8))
     assert layer_norm._step_plan(obs, states) is None
     assert shared_policy(spaces.Discrete(3))._step_plan(obs.double(), states) is None
+
+
+def bandit_trials(n_envs: int) -> Any:
+    return make_vec_env(lambda: TrialWrapper(HiddenArmBanditEnv(pulls_per_episode=3), 3), n_envs=n_envs, seed=0)
+
+
+def reference_log_probs(model: RL2, state: dict[str, th.Tensor], rollout: dict[str, np.ndarray]) -> th.Tensor:
+    """The log-probabilities of a rollout's actions under the weights ``state``, by torch's own modules and
+    ``lstm_cell`` from the LSTM states the buffer recorded (none of RL2's fast paths)."""
+    reference = MlpLstmPolicy(model.observation_space, model.action_space, lambda _: 0.0, **model.policy_kwargs)
+    reference.load_state_dict(state)
+    lstm = reference.lstm_actor
+    weights = (lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0)
+    keep = th.as_tensor(1.0 - rollout["episode_starts"], dtype=th.float32)[..., None]
+    hidden = th.as_tensor(rollout["hidden_states_pi"])[:, 0] * keep
+    cell = th.as_tensor(rollout["cell_states_pi"])[:, 0] * keep
+    obs = th.as_tensor(rollout["observations"])
+    with th.no_grad():
+        h, _ = th.lstm_cell(obs.flatten(0, 1), (hidden.flatten(0, 1), cell.flatten(0, 1)), *weights)
+        logits = reference.action_net(reference.mlp_extractor.policy_net(h))
+        actions = th.as_tensor(rollout["actions"]).long().flatten()
+        return th.log_softmax(logits, -1).gather(-1, actions[:, None]).view(keep.shape[:2])
+
+
+def test_each_rollout_is_collected_with_the_weights_of_the_last_update() -> None:
+    # torch's fused Adam, RL2's default optimizer, updates the parameters without moving their version counters,
+    # which is how the compiled step's kept copies of the LSTM weights see changes
+    model = RL2(
+        "MlpLstmPolicy", bandit_trials(4), episodes_per_trial=3, explore_episodes=1, n_steps=9, seed=0, eval_freq=0
+    )
+    assert model.policy.optimizer.param_groups[0]["fused"]
+    weights_used, rollouts = [], []
+    train = model.train
+
+    def record_then_train() -> None:
+        weights_used.append(copy.deepcopy(model.policy.state_dict()))
+        names = ("observations", "actions", "episode_starts", "log_probs", "hidden_states_pi", "cell_states_pi")
+        rollouts.append({name: getattr(model.rollout_buffer, name).copy() for name in names})
+        train()
+
+    model.train = record_then_train  # type: ignore[method-assign]
+    model.learn(3 * 9 * 4)
+    assert len(rollouts) == 3
+    for index, rollout in enumerate(rollouts):
+        want = reference_log_probs(model, weights_used[index], rollout)
+        th.testing.assert_close(th.as_tensor(rollout["log_probs"]), want, rtol=1e-5, atol=1e-5)
+        if index:  # control: the weights before the last update give other log-probabilities
+            stale = reference_log_probs(model, weights_used[index - 1], rollout)
+            assert not th.allclose(th.as_tensor(rollout["log_probs"]), stale, atol=1e-5)
+
+
+def test_evaluation_drops_the_kept_lstm_weights_first() -> None:
+    pytest.importorskip("krazy_gym")
+    model = RL2("MlpLstmPolicy", "KrazyWorld-v0", n_envs=2, n_steps=8, seed=0, eval_freq=0)
+    lstm = model.policy.lstm_actor
+    x = th.zeros(2, lstm.input_size)
+    native_lstm.lstm_step(lstm, x, (th.zeros(1, 2, lstm.hidden_size), th.zeros(1, 2, lstm.hidden_size)))
+    for parameter in model.policy.parameters():  # a fused Adam step: new weights, the same version counters
+        parameter.grad = th.ones_like(parameter)
+    versions = [p._version for p in lstm.parameters()]
+    model.policy.optimizer.step()
+    assert [p._version for p in lstm.parameters()] == versions
+    kept = native_lstm._STEP_WEIGHTS[lstm][1][1]
+    assert not th.equal(kept, lstm.weight_ih_l0.t())  # what the step would use without being told
+    evaluation.run_trials(model, model._eval_env(2), model.held_out_tasks()[:2], deterministic=True, seed=0)
+    th.testing.assert_close(native_lstm._STEP_WEIGHTS[lstm][1][1], lstm.weight_ih_l0.t(), rtol=0, atol=0)
