@@ -5,7 +5,8 @@ envs, built afresh per run with the same seed:
 
 - ``RecurrentPPO``: stock sb3-contrib, its own policy (per-step LSTM loop in training);
 - ``RL2 (old path)``: RL2 with its fast paths off, i.e. the code before the padding-free pass and the fused
-  collection step (one-call LSTM over sb3-contrib's padded minibatches, sb3-contrib's collection), and the task
+  collection step (one-call LSTM over sb3-contrib's padded minibatches, sb3-contrib's collection, SB3's Adam
+  rather than the fused one), and the task
   envs drawing one task per ``sample_tasks(1)`` (``prefetch = 1``: the same tasks, drawn as before
   ``TaskEnv.sample_tasks`` drew ahead);
 - ``RL2``: RL2 as it is (packed minibatches, fused collection).

@@ -207,7 +207,7 @@ class RL2(CheckpointMixin, RecurrentPPO):
             target_kl=target_kl,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
-            policy_kwargs=with_fused_adam(with_critic_memory(policy_kwargs)),
+            policy_kwargs=self._with_optimizer(with_critic_memory(policy_kwargs)),
             verbose=verbose,
             seed=seed,
             device=device,
@@ -272,8 +272,12 @@ class RL2(CheckpointMixin, RecurrentPPO):
                 n_envs=self.n_envs,
             )
 
-    #: False turns both fast paths off (sb3-contrib's collection and training; the benchmark's "old" path)
+    #: False turns the fast paths off (sb3-contrib's collection and training, SB3's Adam; the benchmark's "old" path)
     _fast_paths: ClassVar[bool] = True
+
+    @classmethod
+    def _with_optimizer(cls, policy_kwargs: dict[str, Any]) -> dict[str, Any]:
+        return with_fused_adam(policy_kwargs) if cls._fast_paths else policy_kwargs
 
     def _packed_training(self) -> bool:
         return packed_training_applies(self)
