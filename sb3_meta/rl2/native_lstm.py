@@ -33,7 +33,7 @@ def _declare(library: ctypes.CDLL) -> None:
     library.packed_lstm_backward.argtypes = [integer] * 5 + [pointer] * 11 + [integer] + [pointer] * 4
     library.packed_lstm_forward.restype = library.packed_lstm_backward.restype = None
     library.tanh_forward.argtypes = [ctypes.c_int64, pointer, pointer]
-    library.policy_step.argtypes = [integer] * 3 + [pointer] * 20 + [integer]
+    library.policy_step.argtypes = [integer] * 3 + [pointer] * 20 + [integer] * 2
     library.tanh_forward.restype = library.policy_step.restype = None
 
 
@@ -258,6 +258,7 @@ class StepPlan:
     lstm: nn.LSTM
     layers: tuple[nn.Module, ...]
     heads: tuple[list[tuple[nn.Linear, int]], list[tuple[nn.Linear, int]]]
+    critic_reads_input: bool = False
     parameters: tuple[th.Tensor, ...] = ()
     keys: tuple[int, ...] = ()
     arguments: tuple[Any, ...] = ()
@@ -269,7 +270,7 @@ class StepPlan:
         layers = [pair for head in self.heads for pair in head]
         self.parameters = tuple(p for linear, _ in layers for p in (linear.weight, linear.bias) if p is not None)
         self.keys = tuple(p.data_ptr() for p in self.parameters)
-        dims = [d for head in self.heads for d in (self.lstm.hidden_size, *(linear.out_features for linear, _ in head))]
+        dims = [d for head in self.heads for d in (head[0][0].in_features, *(lin.out_features for lin, _ in head))]
         self.widths = (self.heads[0][-1][0].out_features, self.heads[1][-1][0].out_features)
         self.widest = max([1] + [linear.out_features for head in self.heads for linear, _ in head[:-1]])
         self.arguments = (
@@ -280,11 +281,14 @@ class StepPlan:
             (ctypes.c_int * len(layers))(*(code for _, code in layers)),
         )
 
-    def current(self, lstm: nn.LSTM, chains: tuple[tuple[nn.Module, ...], tuple[nn.Module, ...]]) -> bool:
+    def current(
+        self, lstm: nn.LSTM, chains: tuple[tuple[nn.Module, ...], tuple[nn.Module, ...]], critic_reads_input: bool
+    ) -> bool:
         """Whether the plan is for these modules (down to the layers of a ``Sequential``) and their parameters are
         where it found them."""
         return (
             lstm is self.lstm
+            and critic_reads_input == self.critic_reads_input
             and _layers(chains) == self.layers
             and tuple(p.data_ptr() for p in self.parameters) == self.keys
             and len(self.lstm._flat_weights) == 4  # the LSTM was not changed to one without biases
@@ -302,13 +306,18 @@ _PLANS: weakref.WeakKeyDictionary[nn.Module, StepPlan] = weakref.WeakKeyDictiona
 
 
 def step_plan(
-    owner: nn.Module, lstm: nn.LSTM, actor: tuple[nn.Module, ...], critic: tuple[nn.Module, ...]
+    owner: nn.Module,
+    lstm: nn.LSTM,
+    actor: tuple[nn.Module, ...],
+    critic: tuple[nn.Module, ...],
+    critic_reads_input: bool = False,
 ) -> StepPlan | None:
-    """The :class:`StepPlan` of ``owner``'s ``lstm`` and of the ``actor`` and ``critic`` heads that both read its
-    output (chains of ``Linear`` layers with ``Tanh`` or ``ReLU``, float32 on CPU), kept while it is current;
-    ``None`` where :func:`policy_step` does not apply (the LSTM as in :func:`applies`)."""
+    """The :class:`StepPlan` of ``owner``'s ``lstm``, of the ``actor`` head that reads its output and of the
+    ``critic`` head that reads it too or, with ``critic_reads_input``, the LSTM's input (chains of ``Linear``
+    layers with ``Tanh`` or ``ReLU``, float32 on CPU), kept while it is current; ``None`` where
+    :func:`policy_step` does not apply (the LSTM as in :func:`applies`)."""
     plan = _PLANS.get(owner)
-    if plan is not None and plan.current(lstm, (actor, critic)):
+    if plan is not None and plan.current(lstm, (actor, critic), critic_reads_input):
         return plan
     weight = lstm.weight_ih_l0
     plain = lstm.num_layers == 1 and not lstm.bidirectional and lstm.proj_size == 0 and not lstm.batch_first
@@ -320,7 +329,7 @@ def step_plan(
     parameters = [p for head in (actor_layers, critic_layers) for linear, _ in head for p in linear.parameters()]
     if not all(p.dtype == th.float32 and p.device.type == "cpu" and p.is_contiguous() for p in parameters):
         return None
-    plan = StepPlan(lstm, _layers((actor, critic)), (actor_layers, critic_layers))
+    plan = StepPlan(lstm, _layers((actor, critic)), (actor_layers, critic_layers), critic_reads_input)
     _PLANS[owner] = plan
     return plan
 
@@ -330,8 +339,9 @@ def policy_step(
     plan: StepPlan, x: th.Tensor, states: tuple[th.Tensor, th.Tensor], keep: th.Tensor | None
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
     """One collection step in one call: ``plan.lstm``'s update on ``x [n, input_size]`` from ``states``
-    (``[1, n, hidden]`` each, multiplied by ``keep [n]`` first unless it is ``None``), then both heads on its
-    output (see :func:`applies` for the LSTM). The compiled LSTM's and tanh's floats.
+    (``[1, n, hidden]`` each, multiplied by ``keep [n]`` first unless it is ``None``), then the actor head on its
+    output and the critic head on its output or on ``x`` (see :func:`applies` for the LSTM). The compiled
+    LSTM's and tanh's floats.
 
     :return: the new hidden and cell states ``[n, hidden]`` and the actor's and critic's outputs
     """
@@ -352,6 +362,6 @@ def policy_step(
         *map(address, _step_weights(plan.lstm)),
         *map(address, (h, c, acts, tcs, hs)),
         *plan.arguments,
-        outputs, address(work), plan.widest,
+        outputs, address(work), plan.widest, int(plan.critic_reads_input),
     )  # fmt: skip
     return h, c, actor, critic

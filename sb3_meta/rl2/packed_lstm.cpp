@@ -225,8 +225,9 @@ void packed_lstm_backward(int n_rows, int in_dim, int hidden, int n_steps, int n
         for (int k = 0; k < in_dim; ++k) dw_ih[static_cast<size_t>(q) * in_dim + k] = dw_t[static_cast<size_t>(k) * g4 + q];
 }
 
-// One collection step of an LSTM policy whose actor and critic heads both read the LSTM's output (RL²'s
-// shared-LSTM critic): the LSTM update, then each head's layers. States h0, c0 [n, H] are multiplied by keep
+// One collection step of an LSTM policy whose actor reads the LSTM's output and whose critic reads it too
+// (critic_input 0: RL²'s shared-LSTM critic) or the input x (1: a critic without memory): the LSTM update, then
+// each head's layers. States h0, c0 [n, H] are multiplied by keep
 // [n] first unless keep is null (episode starts). The new states go to h, c [n, H]; acts [n, 4H], tcs [n, H]
 // and hs [n, H] are workspace. Head b (0: actor, 1: critic) has n_layers[b] layers; its layer l maps dims[b][l]
 // to dims[b][l + 1] with weight [out, in] (row-major, nn.Linear's), bias [out] or null, and activation act
@@ -235,7 +236,8 @@ void packed_lstm_backward(int n_rows, int in_dim, int hidden, int n_steps, int n
 void policy_step(int n, int in_dim, int hidden, const float* x, const float* h0, const float* c0, const float* keep,
                  const float* w_ih, const float* w_ih_t, const float* w_hh, const float* bias, float* h, float* c,
                  float* acts, float* tcs, float* hs, const int* n_layers, const int* dims, const float* const* weights,
-                 const float* const* biases, const int* activations, float* const* out, float* work, int widest) {
+                 const float* const* biases, const int* activations, float* const* out, float* work, int widest,
+                 int critic_input) {
     const int H = hidden;
     std::vector<int64_t> rows(n);
     for (int j = 0; j < n; ++j) rows[j] = j;
@@ -256,9 +258,10 @@ void policy_step(int n, int in_dim, int hidden, const float* x, const float* h0,
                         tcs, hs, h);
     int layer = 0, dim = 0;
     for (int b = 0; b < 2; ++b) {
-        const float* input = h;
-        int in = H;
-        ++dim;  // dims[dim - 1] is the head's input width, H
+        const bool from_x = b == 1 && critic_input == 1;
+        const float* input = from_x ? x : h;
+        int in = from_x ? in_dim : H;
+        ++dim;  // dims[dim - 1] is the head's input width
         for (int l = 0; l < n_layers[b]; ++l, ++layer, ++dim) {
             const int width = dims[dim];
             float* y = l + 1 == n_layers[b] ? out[b] : work + static_cast<size_t>(l % 2) * n * widest;

@@ -209,7 +209,7 @@ class FastRecurrentPolicyMixin:
             keep = None if episode_starts is None else 1.0 - episode_starts
             h, c, head, values = native_lstm.policy_step(plan, pi_features, states_pi, keep)
             actions, log_prob = self._draw(head)
-            states = (h.unsqueeze(0), c.unsqueeze(0))
+            states = (h.unsqueeze(0), c.unsqueeze(0))  # the critic's are the actor's (as below)
             return actions, values, log_prob, RNNStates(states, states)
         if episode_starts is not None:
             keep = (1.0 - episode_starts).view(1, -1, 1)
@@ -231,11 +231,15 @@ class FastRecurrentPolicyMixin:
         return actions, values, log_prob, RNNStates(states_pi, states_vf)
 
     def _step_plan(self, features: th.Tensor, states: tuple[th.Tensor, th.Tensor]) -> native_lstm.StepPlan | None:
-        """The compiled step's plan where it applies: a shared LSTM (the critic reads the actor's), SB3's
-        ``MlpExtractor`` of ``Linear`` layers with ``Tanh`` or ``ReLU``, float32 on CPU, the compiled LSTM
-        available. (The modules are read from ``_modules``: ``nn.Module.__getattr__`` costs a microsecond.)"""
+        """The compiled step's plan where it applies: a critic that reads the actor's LSTM (``shared_lstm``) or,
+        without an LSTM of its own, the shared features; SB3's ``MlpExtractor`` of ``Linear`` layers with
+        ``Tanh`` or ``ReLU``; float32 on CPU; the compiled LSTM available. (The modules are read from
+        ``_modules``: ``nn.Module.__getattr__`` costs a microsecond.)"""
         policy = cast(RecurrentActorCriticPolicy, self)
-        if not policy.shared_lstm or features.dtype != th.float32 or features.device.type != "cpu":
+        if features.dtype != th.float32 or features.device.type != "cpu":
+            return None
+        shared = policy.shared_lstm
+        if not shared and (policy.lstm_critic is not None or not policy.share_features_extractor):
             return None
         if states[0].dtype != th.float32 or states[0].device.type != "cpu":
             return None
@@ -247,9 +251,12 @@ class FastRecurrentPolicyMixin:
         if kind.forward_critic is not MlpExtractor.forward_critic:  # type: ignore[attr-defined]
             return None
         nets = cast(dict[str, nn.Module], extractor._modules)
-        actor = (nets["policy_net"], modules["action_net"])
-        critic = (nets["value_net"], modules["value_net"])
-        return native_lstm.step_plan(self, modules["lstm_actor"], actor, critic)  # type: ignore[arg-type]
+        actor: tuple[nn.Module, ...] = (nets["policy_net"], modules["action_net"])
+        critic: tuple[nn.Module, ...] = (nets["value_net"], modules["value_net"])
+        if not shared:  # sb3-contrib's critic without memory: a linear layer on the features, then the same head
+            critic = (modules["critic"], *critic)
+        lstm = cast(nn.LSTM, modules["lstm_actor"])
+        return native_lstm.step_plan(policy, lstm, actor, critic, critic_reads_input=not shared)
 
     @th.no_grad()
     def act_step(

@@ -191,10 +191,13 @@ HEADS = {
 }
 
 
-def shared_policy(action_space: spaces.Space, **kwargs: Any) -> MlpLstmPolicy:
+MEMORYLESS = dict(shared_lstm=False, enable_critic_lstm=False)  # sb3-contrib's linear critic on the features
+
+
+def shared_policy(action_space: spaces.Space, critic: dict = SHARED, **kwargs: Any) -> MlpLstmPolicy:
     observation_space = spaces.Box(-1.0, 1.0, (23,), np.float32)
     # hidden 20: 80 gate rows, so the sparse projection runs one block of 64 and a tail of 16
-    policy = MlpLstmPolicy(observation_space, action_space, lambda _: 1e-3, lstm_hidden_size=20, **SHARED, **kwargs)
+    policy = MlpLstmPolicy(observation_space, action_space, lambda _: 1e-3, lstm_hidden_size=20, **critic, **kwargs)
     with th.no_grad():
         if isinstance(action_space, spaces.Box):
             policy.log_std.copy_(th.linspace(-0.5, 0.5, action_space.shape[0]))
@@ -228,9 +231,12 @@ def assert_same_step(got: Any, want: Any) -> None:
 @pytest.mark.parametrize(
     "action_space", [spaces.Discrete(5), spaces.Box(-1.0, 1.0, (3,), np.float32)], ids=["discrete", "box"]
 )
-def test_compiled_collection_step_computes_the_torch_step(action_space: spaces.Space, heads: dict, dense: bool) -> None:
+@pytest.mark.parametrize("critic", [SHARED, MEMORYLESS], ids=["shared LSTM", "no memory"])
+def test_compiled_collection_step_computes_the_torch_step(
+    action_space: spaces.Space, heads: dict, dense: bool, critic: dict
+) -> None:
     th.manual_seed(0)
-    policy = shared_policy(action_space, **heads)
+    policy = shared_policy(action_space, critic, **heads)
     obs = inputs(9, 23, dense, seed=2)
     states = RNNStates(*[(0.5 * th.randn(1, 9, 20), 0.5 * th.randn(1, 9, 20))] * 2)
     for starts in (None, th.tensor([1.0, 0, 0, 1, 0, 0, 0, 0, 1])):
@@ -263,6 +269,9 @@ def test_the_compiled_collection_step_needs_a_shared_lstm_and_plain_heads() -> N
     observation_space, actions = spaces.Box(-1.0, 1.0, (23,), np.float32), spaces.Discrete(3)
     own_critic = MlpLstmPolicy(observation_space, actions, lambda _: 1e-3, lstm_hidden_size=20)
     assert own_critic._step_plan(obs, states) is None
+    assert shared_policy(actions, MEMORYLESS)._step_plan(obs, states) is not None
+    separate_features = shared_policy(actions, MEMORYLESS, share_features_extractor=False)
+    assert separate_features._step_plan(obs, states) is None
     layer_norm = shared_policy(spaces.Discrete(3), net_arch=[8])
     layer_norm.mlp_extractor.policy_net.append(th.nn.LayerNorm(8))
     assert layer_norm._step_plan(obs, states) is None
