@@ -276,6 +276,11 @@ class FastRecurrentPolicyMixin:
         """
         policy = cast(RecurrentActorCriticPolicy, self)
         pi_features = self._features(obs)[0]
+        plan = self._step_plan(pi_features, states_pi)
+        if plan is not None:  # the compiled step (its critic's output unused: a few % of the step)
+            keep = None if episode_starts is None else 1.0 - episode_starts
+            h, c, head, _ = native_lstm.policy_step(plan, pi_features, states_pi, keep)
+            return self._draw(head, deterministic)[0], (h.unsqueeze(0), c.unsqueeze(0))
         if episode_starts is not None:
             keep = (1.0 - episode_starts).view(1, -1, 1)
             states_pi = (keep * states_pi[0], keep * states_pi[1])

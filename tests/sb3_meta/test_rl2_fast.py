@@ -286,11 +286,16 @@ ACTION_SPACES = {
 }
 
 
+@pytest.mark.parametrize("critic", ["own LSTM", "shared LSTM"])  # the shared LSTM's step is the compiled one
 @pytest.mark.parametrize("deterministic", [False, True], ids=["sampled", "deterministic"])
 @pytest.mark.parametrize("action_space", ACTION_SPACES.values(), ids=ACTION_SPACES.keys())
-def test_act_step_takes_predicts_actions(action_space: spaces.Space, deterministic: bool) -> None:
+def test_act_step_takes_predicts_actions(action_space: spaces.Space, deterministic: bool, critic: str) -> None:
     # Eight steps of 6 envs with episode starts, states kept as tensors against predict's numpy round trip.
-    policy = MlpLstmPolicy(spaces.Box(-1.0, 1.0, (5,), np.float32), action_space, lambda _: 1e-3, lstm_hidden_size=8)
+    box = spaces.Box(-1.0, 1.0, (5,), np.float32)
+    policy = MlpLstmPolicy(box, action_space, lambda _: 1e-3, lstm_hidden_size=8, **CRITICS[critic])
+    assert (policy._step_plan(th.zeros(6, 5), (th.zeros(1, 6, 8), th.zeros(1, 6, 8))) is not None) == (
+        critic == "shared LSTM"
+    )
     if isinstance(action_space, spaces.Box):
         with th.no_grad():
             policy.log_std.copy_(th.tensor([-0.5, 0.0, 0.7]))  # wide enough that clipping matters
