@@ -33,19 +33,27 @@ for env, base in BASE.items():
         print("| " + " | ".join(cells) + f" | {b - a:+.3f} |")
     print(f"mean difference {np.mean(diffs):+.3f} over {len(diffs)} seeds (min {min(diffs):+.3f})")
 
-# The compiled LSTM (sb3_meta/rl2/native_lstm.py) against oneDNN's, both at 256 x 32, same seeds and evaluations.
+
+def compare(new_runs: Path, old_runs: Path, new_label: str, old_label: str) -> None:
+    """Both at 256 x 32, same seeds and evaluations: ``new_runs`` against ``old_runs``."""
+    for env in BASE:
+        seeds = sorted(int(p.name.split("_")[1]) for p in (new_runs / env / "rl2").glob("seed_*"))
+        print(f"\n{env}, seeds {seeds}: 256 x 32, exploit return, mean over evaluations 1..last (then the last one)")
+        print(f"| seed | steps | {old_label} | {new_label} | difference |\n|---|---|---|---|---|")
+        diffs = []
+        for seed in seeds:
+            new = curve(new_runs / env / "rl2" / f"seed_{seed}")
+            old = curve(old_runs / env / "rl2" / f"seed_{seed}")
+            steps = sorted(new)[1:]
+            a, b = np.mean([old[s] for s in steps]), np.mean([new[s] for s in steps])
+            diffs.append(b - a)
+            last = steps[-1]
+            print(f"| {seed} | {last:,} | {a:.3f} ({old[last]:.3f}) | {b:.3f} ({new[last]:.3f}) | {b - a:+.3f} |")
+        print(f"mean difference {np.mean(diffs):+.3f} over {len(diffs)} seeds (min {min(diffs):+.3f})")
+
+
+# The compiled LSTM (sb3_meta/rl2/native_lstm.py) against oneDNN's; then the compiled collection step, the
+# compiled tanh and fused Adam against the compiled LSTM alone.
 COMPILED = Path("results/rl2_shape_check/256x32_compiled/runs")
-for env in BASE:
-    seeds = sorted(int(p.name.split("_")[1]) for p in (COMPILED / env / "rl2").glob("seed_*"))
-    print(f"\n{env}, seeds {seeds}: 256 x 32, exploit return, mean over evaluations 1..last (then the last one)")
-    print("| seed | steps | oneDNN LSTM | compiled LSTM | compiled - oneDNN |\n|---|---|---|---|---|")
-    diffs = []
-    for seed in seeds:
-        new = curve(COMPILED / env / "rl2" / f"seed_{seed}")
-        old = curve(RUNS["256 x 32"] / env / "rl2" / f"seed_{seed}")
-        steps = sorted(new)[1:]
-        a, b = np.mean([old[s] for s in steps]), np.mean([new[s] for s in steps])
-        diffs.append(b - a)
-        last = steps[-1]
-        print(f"| {seed} | {last:,} | {a:.3f} ({old[last]:.3f}) | {b:.3f} ({new[last]:.3f}) | {b - a:+.3f} |")
-    print(f"mean difference {np.mean(diffs):+.3f} over {len(diffs)} seeds (min {min(diffs):+.3f})")
+compare(COMPILED, RUNS["256 x 32"], "compiled LSTM", "oneDNN LSTM")
+compare(Path("results/rl2_shape_check/256x32_compiled_step/runs"), COMPILED, "compiled step", "compiled LSTM")

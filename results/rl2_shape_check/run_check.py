@@ -6,7 +6,8 @@ RL² learns fast (-2.5 to 0 within 1 M steps at 64 x 128). Run from the reposito
 runs by as many evaluations again); compare with ``results/paper/runs/KrazyWorld-v0/rl2`` and
 ``results/paper_maze_full/runs/KrazyMaze-v0/rl2``. A second argument names another output folder: the runs in
 ``256x32`` were made with oneDNN's LSTM (before the compiled one; ``SB3_META_NATIVE=0`` selects it), those
-in ``256x32_compiled`` with the compiled LSTM (``sb3_meta/rl2/native_lstm.py``)."""
+in ``256x32_compiled`` with the compiled LSTM (``sb3_meta/rl2/native_lstm.py``), those in
+``256x32_compiled_step`` also with the compiled collection step, the compiled ``tanh`` and fused Adam."""
 
 import dataclasses
 import sys
