@@ -291,7 +291,6 @@ class StepPlan:
             and critic_reads_input == self.critic_reads_input
             and _layers(chains) == self.layers
             and tuple(p.data_ptr() for p in self.parameters) == self.keys
-            and len(self.lstm._flat_weights) == 4  # the LSTM was not changed to one without biases
         )
 
     def scratch(self, n: int, like: th.Tensor) -> tuple[th.Tensor, ...]:
@@ -355,7 +354,7 @@ def policy_step(
     actor, critic = x.new_empty(n, plan.widths[0]), x.new_empty(n, plan.widths[1])
     acts, tcs, hs, work = plan.scratch(n, x)
     outputs = (ctypes.c_void_p * 2)(actor.data_ptr(), critic.data_ptr())
-    keep = None if keep is None else keep.contiguous()
+    keep = None if keep is None else keep.to(th.float32).contiguous()
     library.policy_step(
         n, x.shape[1], hidden,
         address(x), address(h0), address(c0), None if keep is None else address(keep),

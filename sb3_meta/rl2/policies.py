@@ -132,6 +132,15 @@ def run_layers(module: nn.Module, x: th.Tensor) -> th.Tensor:
     return x
 
 
+def _plain_extractor(extractor: nn.Module) -> bool:
+    """Whether ``extractor`` runs its ``policy_net`` and ``value_net`` as SB3's ``MlpExtractor`` does."""
+    kind = type(extractor)
+    return (
+        getattr(kind, "forward_actor", None) is MlpExtractor.forward_actor
+        and getattr(kind, "forward_critic", None) is MlpExtractor.forward_critic
+    )
+
+
 class FastRecurrentPolicyMixin:
     """The padding-free training pass and the fused collection step, for sb3-contrib's LSTM policies."""
 
@@ -156,8 +165,7 @@ class FastRecurrentPolicyMixin:
             assert policy.critic is not None
             latent_vf = policy.critic(vf_features)
         extractor = policy.mlp_extractor
-        kind = type(extractor)
-        if kind.forward_actor is MlpExtractor.forward_actor and kind.forward_critic is MlpExtractor.forward_critic:
+        if _plain_extractor(extractor):
             latent_pi = run_layers(extractor.policy_net, latent_pi)  # what they call, with the compiled tanh
             latent_vf = run_layers(extractor.value_net, latent_vf)
         else:
@@ -245,10 +253,7 @@ class FastRecurrentPolicyMixin:
             return None
         modules = cast(dict[str, nn.Module], policy._modules)
         extractor = modules["mlp_extractor"]
-        kind = type(extractor)
-        if kind.forward_actor is not MlpExtractor.forward_actor:  # type: ignore[attr-defined]
-            return None
-        if kind.forward_critic is not MlpExtractor.forward_critic:  # type: ignore[attr-defined]
+        if not _plain_extractor(extractor):
             return None
         nets = cast(dict[str, nn.Module], extractor._modules)
         actor: tuple[nn.Module, ...] = (nets["policy_net"], modules["action_net"])

@@ -342,3 +342,19 @@ def test_evaluation_drops_the_kept_lstm_weights_first() -> None:
     assert not th.equal(kept, lstm.weight_ih_l0.t())  # what the step would use without being told
     evaluation.run_trials(model, model._eval_env(2), model.held_out_tasks()[:2], deterministic=True, seed=0)
     th.testing.assert_close(native_lstm._STEP_WEIGHTS[lstm][1][1], lstm.weight_ih_l0.t(), rtol=0, atol=0)
+
+
+def test_compiled_collection_step_of_an_lstm_without_biases() -> None:
+    th.manual_seed(0)
+    policy = shared_policy(spaces.Discrete(4), net_arch=[16], lstm_kwargs=dict(bias=False))
+    assert not policy.lstm_actor.bias
+    obs = inputs(7, 23, dense=False, seed=6)
+    states = RNNStates(*[(th.randn(1, 7, 20), th.randn(1, 7, 20))] * 2)
+    want, got = torch_and_compiled_steps(policy, obs, states, th.tensor([0.0, 1, 0, 0, 0, 0, 1]))
+    assert_same_step(got, want)
+    assert native_lstm.step_plan(policy, *plan_modules(policy)) is native_lstm.step_plan(policy, *plan_modules(policy))
+
+
+def plan_modules(policy: MlpLstmPolicy) -> tuple[Any, ...]:
+    actor = (policy.mlp_extractor.policy_net, policy.action_net)
+    return policy.lstm_actor, actor, (policy.mlp_extractor.value_net, policy.value_net)
