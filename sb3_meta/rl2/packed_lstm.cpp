@@ -226,13 +226,13 @@ void packed_lstm_backward(int n_rows, int in_dim, int hidden, int n_steps, int n
 }
 
 // One collection step of an LSTM policy whose actor reads the LSTM's output and whose critic reads it too
-// (critic_input 0: RL²'s shared-LSTM critic) or the input x (1: a critic without memory): the LSTM update, then
-// each head's layers. States h0, c0 [n, H] are multiplied by keep
-// [n] first unless keep is null (episode starts). The new states go to h, c [n, H]; acts [n, 4H], tcs [n, H]
-// and hs [n, H] are workspace. Head b (0: actor, 1: critic) has n_layers[b] layers; its layer l maps dims[b][l]
-// to dims[b][l + 1] with weight [out, in] (row-major, nn.Linear's), bias [out] or null, and activation act
-// (0 none, 1 tanh, 2 relu). Layers are listed actor first; the heads' outputs go to out[0] [n, last actor
-// dim] and out[1] [n, last critic dim]; work [2, n, widest layer] is workspace.
+// (critic_input 0: RL²'s shared-LSTM critic) or the input x (1: a critic without memory): the LSTM update,
+// then each head's layers. The states h0, c0 [n, H] are first multiplied by keep [n] (episode starts) unless
+// keep is null. The new states go to h, c [n, H]; acts [n, 4H], tcs [n, H] and hs [n, H] are workspace.
+// Head b (0: actor, 1: critic) has n_layers[b] layers, listed actor first; dims holds, per head, its input
+// width and then each layer's output width. Each layer has a weight [out, in] (row-major, nn.Linear's), a
+// bias [out] or null, and an activation (0 none, 1 tanh, 2 relu). The heads' outputs go to out[0] [n, last
+// actor width] and out[1] [n, last critic width]; work [2, n, widest] is workspace.
 void policy_step(int n, int in_dim, int hidden, const float* x, const float* h0, const float* c0, const float* keep,
                  const float* w_ih, const float* w_ih_t, const float* w_hh, const float* bias, float* h, float* c,
                  float* acts, float* tcs, float* hs, const int* n_layers, const int* dims, const float* const* weights,
