@@ -185,7 +185,7 @@ void packed_lstm_backward(int n_rows, int in_dim, int hidden, int n_steps, int n
     std::vector<int64_t> offsets(n_steps + 1, 0);
     for (int t = 0; t < n_steps; ++t) offsets[t + 1] = offsets[t] + alive[t];
     std::vector<float> carry_h(static_cast<size_t>(n_seq) * H, 0.0f), carry_c(static_cast<size_t>(n_seq) * H, 0.0f);
-    std::memset(dw_hh, 0, sizeof(float) * g4 * H);
+    std::vector<float> h_prevs(static_cast<size_t>(n_rows) * H);  // each packed row's previous output
     for (int t = n_steps - 1; t >= 0; --t) {
         const int a = static_cast<int>(alive[t]);
         const int64_t off = offsets[t];
@@ -198,8 +198,11 @@ void packed_lstm_backward(int n_rows, int in_dim, int hidden, int n_steps, int n
         }
         const float* dz_t = dz + off * g4;
         gemm(false, false, a, H, g4, 1.0f, dz_t, g4, w_hh, H, 0.0f, carry_h.data(), H);  // dh of step t - 1
-        gemm(true, false, g4, H, a, 1.0f, dz_t, g4, h_prev, H, 1.0f, dw_hh, H);
+        std::memcpy(h_prevs.data() + off * H, h_prev, sizeof(float) * a * H);
     }
+    // dW_hh = sum over the steps of dz_t^T h_{t-1}, as one product over all rows: a product per step would read
+    // and write all of dW_hh at every step (1 MB at H = 256, more than this CPU's L2 holds)
+    gemm(true, false, g4, H, n_rows, 1.0f, dz, g4, h_prevs.data(), H, 0.0f, dw_hh, H);
     std::memset(db, 0, sizeof(float) * g4);
     for (int p = 0; p < n_rows; ++p) {
         const float* dzp = dz + static_cast<size_t>(p) * g4;
