@@ -363,3 +363,20 @@ def test_the_default_critic_has_memory(cls: type[RL2]) -> None:
         "MlpLstmPolicy", HiddenArmBanditEnv, episodes_per_trial=4, policy_kwargs=dict(enable_critic_lstm=False)
     )
     assert memoryless.policy.critic is not None, "an explicit choice is kept"
+
+
+def test_the_optimizer_is_fused_adam_unless_the_caller_chooses() -> None:
+    def group(**kwargs: Any) -> dict[str, Any]:
+        model = RL2("MlpLstmPolicy", HiddenArmBanditEnv, episodes_per_trial=4, n_envs=2, eval_freq=0, **kwargs)
+        return model.policy.optimizer.param_groups[0]
+
+    default = group(policy_kwargs=TINY)
+    assert default["fused"] and default["eps"] == 1e-5  # SB3's Adam settings, in one kernel
+    assert not group(policy_kwargs=dict(TINY, optimizer_kwargs=dict(eps=1e-8)))["fused"]  # the caller's kwargs
+    sgd = group(policy_kwargs=dict(TINY, optimizer_class=th.optim.SGD))
+    assert "momentum" in sgd and not sgd.get("fused")
+    old_path = type("OldPath", (RL2,), {"_fast_paths": False})  # the benchmark's old path: SB3's Adam
+    model = old_path(
+        "MlpLstmPolicy", HiddenArmBanditEnv, episodes_per_trial=4, n_envs=2, eval_freq=0, policy_kwargs=TINY
+    )
+    assert not model.policy.optimizer.param_groups[0]["fused"]
