@@ -52,4 +52,24 @@ inline float tanh_approx(float x) {
     return std::fabs(x) < 4e-4f ? x : c * p / q;
 }
 
+// The activation after a linear layer, in place on n floats, by the code the Python side passes
+// (sb3_meta/common/native.py, ACTIVATIONS): 0 none, 1 tanh, 2 ReLU.
+inline void activate(int kind, int64_t n, float* __restrict__ y) {
+    if (kind == 1) {
+        for (int64_t q = 0; q < n; ++q) y[q] = tanh_approx(y[q]);
+    } else if (kind == 2) {
+        for (int64_t q = 0; q < n; ++q) y[q] = y[q] > 0.0f ? y[q] : 0.0f;
+    }
+}
+
+// Eight floats in one vector (GCC's and Clang's vector extension: AVX's registers here, whatever SIMD the target
+// has), and its unaligned load.
+typedef float Floats8 __attribute__((vector_size(8 * sizeof(float))));
+
+inline Floats8 load8(const float* p) {
+    Floats8 v;
+    std::memcpy(&v, p, sizeof v);
+    return v;
+}
+
 }  // namespace sb3_meta

@@ -16,13 +16,8 @@
 namespace {
 
 constexpr int kBlock = 8;  // outputs kept in one vector register while the inputs are added
-typedef float Block __attribute__((vector_size(kBlock * sizeof(float))));  // GCC and Clang vector extension
-
-inline Block load(const float* p) {
-    Block v;
-    std::memcpy(&v, p, sizeof v);
-    return v;
-}
+using Block = sb3_meta::Floats8;
+using sb3_meta::load8;
 
 // y = b + sum over the inputs (index[j], value[j]) of value[j] * W^T[index[j], :]. Four blocks of outputs at a
 // time, so that the four additions of an input are independent (the loop is not bound by one addition's latency).
@@ -32,20 +27,20 @@ void layer(int n_inputs, const int* __restrict__ index, const float* __restrict_
     for (; q0 + 4 * kBlock <= n_out; q0 += 4 * kBlock) {
         Block a0{}, a1{}, a2{}, a3{};
         if (bias != nullptr) {
-            a0 = load(bias + q0), a1 = load(bias + q0 + kBlock);
-            a2 = load(bias + q0 + 2 * kBlock), a3 = load(bias + q0 + 3 * kBlock);
+            a0 = load8(bias + q0), a1 = load8(bias + q0 + kBlock);
+            a2 = load8(bias + q0 + 2 * kBlock), a3 = load8(bias + q0 + 3 * kBlock);
         }
         for (int j = 0; j < n_inputs; ++j) {
             const float v = value[j];
             const float* w = w_t + static_cast<size_t>(index[j]) * n_out + q0;
-            a0 += v * load(w), a1 += v * load(w + kBlock), a2 += v * load(w + 2 * kBlock), a3 += v * load(w + 3 * kBlock);
+            a0 += v * load8(w), a1 += v * load8(w + kBlock), a2 += v * load8(w + 2 * kBlock), a3 += v * load8(w + 3 * kBlock);
         }
         std::memcpy(y + q0, &a0, sizeof a0), std::memcpy(y + q0 + kBlock, &a1, sizeof a1);
         std::memcpy(y + q0 + 2 * kBlock, &a2, sizeof a2), std::memcpy(y + q0 + 3 * kBlock, &a3, sizeof a3);
     }
     for (; q0 + kBlock <= n_out; q0 += kBlock) {
-        Block acc = bias != nullptr ? load(bias + q0) : Block{};
-        for (int j = 0; j < n_inputs; ++j) acc += value[j] * load(w_t + static_cast<size_t>(index[j]) * n_out + q0);
+        Block acc = bias != nullptr ? load8(bias + q0) : Block{};
+        for (int j = 0; j < n_inputs; ++j) acc += value[j] * load8(w_t + static_cast<size_t>(index[j]) * n_out + q0);
         std::memcpy(y + q0, &acc, sizeof acc);
     }
     if (q0 < n_out) {  // fewer than a block of outputs left (an action head): one partial accumulator each
@@ -58,14 +53,6 @@ void layer(int n_inputs, const int* __restrict__ index, const float* __restrict_
             for (int q = 0; q < rest; ++q) acc[q] += v * w[q];
         }
         for (int q = 0; q < rest; ++q) y[q0 + q] = acc[q];
-    }
-}
-
-void activate(int kind, int n, float* __restrict__ y) {
-    if (kind == 1) {
-        for (int q = 0; q < n; ++q) y[q] = sb3_meta::tanh_approx(y[q]);
-    } else if (kind == 2) {
-        for (int q = 0; q < n; ++q) y[q] = y[q] > 0.0f ? y[q] : 0.0f;
     }
 }
 
@@ -102,7 +89,7 @@ void policy_mlp_forward(int n_tasks, int batch, int n_layers, const int* dims, c
             float* y = l == n_layers - 1 ? out + static_cast<size_t>(r) * n_out : buffers.data() + (l % 2) * widest;
             const float* b = biases[l] != nullptr ? biases[l] + task * bias_strides[l] : nullptr;
             layer(n_nonzero, index.data(), value.data(), n_out, weights_t[l] + task * weight_strides[l], b, y);
-            activate(activations[l], n_out, y);
+            sb3_meta::activate(activations[l], n_out, y);
             h = y;
         }
     }

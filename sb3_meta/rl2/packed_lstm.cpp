@@ -93,15 +93,6 @@ std::vector<float> packed_rows(int n_rows, int in_dim, const int64_t* rows, cons
     return xp;
 }
 
-// Eight floats in one vector (GCC's vector extension: AVX's registers here, whatever SIMD the target has).
-typedef float v8 __attribute__((vector_size(32)));
-
-inline v8 load8(const float* p) {
-    v8 v;
-    std::memcpy(&v, p, sizeof v);
-    return v;
-}
-
 // Z[p] = W_ih x[rows[p]] for every packed position p, skipping the zeros of x (w_t: W_ih transposed,
 // [in, 4H]) or, when x is dense, one matrix product over the gathered rows. The sparse sum keeps 64 outputs
 // in registers while it adds the non-zero inputs' weight rows, so Z is written once.
@@ -125,11 +116,11 @@ void project(int n_rows, int in_dim, int g4, const int64_t* rows, const float* x
         }
         int q0 = 0;
         for (; q0 + 64 <= g4; q0 += 64) {
-            v8 acc[8] = {};
+            sb3_meta::Floats8 acc[8] = {};
             for (int e = 0; e < count; ++e) {
                 const float* w = w_t + static_cast<size_t>(index[e]) * g4 + q0;
                 const float v = value[e];
-                for (int i = 0; i < 8; ++i) acc[i] += v * load8(w + 8 * i);
+                for (int i = 0; i < 8; ++i) acc[i] += v * sb3_meta::load8(w + 8 * i);
             }
             std::memcpy(zp + q0, acc, sizeof acc);
         }
@@ -275,12 +266,7 @@ void policy_step(int n, int in_dim, int hidden, const float* x, const float* h0,
                 else std::memset(yj, 0, sizeof(float) * width);
             }
             gemm(false, true, n, width, in, 1.0f, input, in, weights[layer], in, 1.0f, y, width);
-            const int64_t count = static_cast<int64_t>(n) * width;
-            if (activations[layer] == 1) {
-                for (int64_t q = 0; q < count; ++q) y[q] = tanh_approx(y[q]);
-            } else if (activations[layer] == 2) {
-                for (int64_t q = 0; q < count; ++q) y[q] = y[q] > 0.0f ? y[q] : 0.0f;
-            }
+            sb3_meta::activate(activations[layer], static_cast<int64_t>(n) * width, y);
             input = y;
             in = width;
         }
