@@ -242,6 +242,15 @@ class MLPLayers:
     critic: list[Layer]
 
 
+def plain_mlp_extractor(mlp: nn.Module) -> bool:
+    """Whether ``mlp`` is SB3's ``MlpExtractor``, or a subclass that runs its ``policy_net`` and ``value_net`` as
+    it does (the fast paths run those networks' layers themselves)."""
+    if not isinstance(mlp, MlpExtractor):
+        return False
+    kind = type(mlp)
+    return kind.forward_actor is MlpExtractor.forward_actor and kind.forward_critic is MlpExtractor.forward_critic
+
+
 def _mlp_layers(module: PolicyOutputs) -> MLPLayers | None:
     extractors = [module.features_extractor]
     if not module.share_features_extractor:
@@ -249,12 +258,7 @@ def _mlp_layers(module: PolicyOutputs) -> MLPLayers | None:
     if any(next(extractor.parameters(), None) is not None for extractor in extractors):
         return None
     mlp = module.mlp_extractor
-    if not isinstance(mlp, MlpExtractor):
-        return None
-    if (
-        type(mlp).forward_actor is not MlpExtractor.forward_actor
-        or type(mlp).forward_critic is not MlpExtractor.forward_critic
-    ):
+    if not plain_mlp_extractor(mlp):
         return None
     actor = _chain(mlp.policy_net, "mlp_extractor.policy_net.")
     critic = _chain(mlp.value_net, "mlp_extractor.value_net.")

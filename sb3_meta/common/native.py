@@ -23,11 +23,14 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch as th
+from torch import nn
 
 FLAGS: tuple[str, ...] = ("-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math", "-ffp-contract=fast")
 FLAGS += ("-std=c++17", "-shared", "-fPIC")
 #: headers the sources include (``-I`` their folder); part of each build's cache key
 HEADERS: tuple[Path, ...] = (Path(__file__).with_name("native_math.h"),)
+#: the activation codes the kernels read after a linear layer (``activate`` in ``native_math.h``)
+ACTIVATIONS: dict[type[nn.Module], int] = {nn.Identity: 0, nn.Tanh: 1, nn.ReLU: 2}
 #: ``SB3_META_NATIVE=0`` in the environment turns every compiled kernel off
 ENABLED: bool = os.environ.get("SB3_META_NATIVE", "1") != "0"
 

@@ -26,9 +26,7 @@ from stable_baselines3.common.preprocessing import preprocess_obs
 from torch import nn
 
 from sb3_meta.common.functional import Layer, Parameters, PolicyOutputs
-from sb3_meta.common.native import Kernel, address
-
-_ACTIVATIONS: dict[type[nn.Module], int] = {nn.Identity: 0, nn.Tanh: 1, nn.ReLU: 2}
+from sb3_meta.common.native import ACTIVATIONS, Kernel, address
 
 
 def _declare(library: ctypes.CDLL) -> None:
@@ -67,12 +65,12 @@ def _chain_plan(layers: list[Layer], adapted: Parameters | None, shared: Paramet
     for prefix, layer in layers:
         if prefix is not None:
             linears.append((prefix, cast(nn.Linear, layer), 0))
-        elif type(layer) not in _ACTIVATIONS or not linears:
+        elif type(layer) not in ACTIVATIONS or not linears:
             return None
-        elif _ACTIVATIONS[type(layer)]:
+        elif ACTIVATIONS[type(layer)]:
             if linears[-1][2]:  # two activations in a row
                 return None
-            linears[-1] = (*linears[-1][:2], _ACTIVATIONS[type(layer)])
+            linears[-1] = (*linears[-1][:2], ACTIVATIONS[type(layer)])
     if not linears:
         return None
     dims, activations, tensors = [linears[0][1].in_features], [], []

@@ -24,7 +24,7 @@ from typing import Any, cast
 import torch as th
 from torch import nn
 
-from sb3_meta.common.native import Kernel, address
+from sb3_meta.common.native import ACTIVATIONS, Kernel, address
 
 
 def _declare(library: ctypes.CDLL) -> None:
@@ -220,20 +220,19 @@ def packed_lstm(
     return out
 
 
-_ACTIVATIONS: dict[type[nn.Module], int] = {nn.Tanh: 1, nn.ReLU: 2}
-
-
 def head_layers(modules: Sequence[nn.Module]) -> list[tuple[nn.Linear, int]] | None:
     """The ``Linear`` layers of a chain of modules (each a ``Linear`` or a ``Sequential``), each with the code of
-    the activation that follows it (0 none, 1 ``Tanh``, 2 ``ReLU``); ``None`` if the chain has other layers."""
+    the activation that follows it (:data:`~sb3_meta.common.native.ACTIVATIONS`: 0 none, 1 ``Tanh``, 2
+    ``ReLU``); ``None`` if the chain has other layers (``Identity`` included)."""
     layers: list[list[Any]] = []
     for module in modules:
         for layer in module if type(module) is nn.Sequential else (module,):
             kind = type(layer)
+            code = ACTIVATIONS.get(kind, 0)
             if kind is nn.Linear:
                 layers.append([layer, 0])
-            elif kind in _ACTIVATIONS and layers and layers[-1][1] == 0:
-                layers[-1][1] = _ACTIVATIONS[kind]
+            elif code and layers and layers[-1][1] == 0:
+                layers[-1][1] = code
             else:
                 return None
     return [(layer, code) for layer, code in layers] if layers else None

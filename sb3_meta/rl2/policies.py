@@ -24,10 +24,10 @@ from sb3_contrib.common.recurrent.policies import (
 )
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
 from stable_baselines3.common.distributions import CategoricalDistribution, DiagGaussianDistribution
-from stable_baselines3.common.torch_layers import MlpExtractor
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_meta.common.functional import plain_mlp_extractor
 from sb3_meta.rl2 import native_lstm
 from sb3_meta.rl2.buffers import SequenceLayout
 
@@ -132,15 +132,6 @@ def run_layers(module: nn.Module, x: th.Tensor) -> th.Tensor:
     return x
 
 
-def _plain_extractor(extractor: nn.Module) -> bool:
-    """Whether ``extractor`` runs its ``policy_net`` and ``value_net`` as SB3's ``MlpExtractor`` does."""
-    kind = type(extractor)
-    return (
-        getattr(kind, "forward_actor", None) is MlpExtractor.forward_actor
-        and getattr(kind, "forward_critic", None) is MlpExtractor.forward_critic
-    )
-
-
 class FastRecurrentPolicyMixin:
     """The padding-free training pass and the fused collection step, for sb3-contrib's LSTM policies."""
 
@@ -165,7 +156,7 @@ class FastRecurrentPolicyMixin:
             assert policy.critic is not None
             latent_vf = policy.critic(vf_features)
         extractor = policy.mlp_extractor
-        if _plain_extractor(extractor):
+        if plain_mlp_extractor(extractor):
             latent_pi = run_layers(extractor.policy_net, latent_pi)  # what they call, with the compiled tanh
             latent_vf = run_layers(extractor.value_net, latent_vf)
         else:
@@ -253,7 +244,7 @@ class FastRecurrentPolicyMixin:
             return None
         modules = cast(dict[str, nn.Module], policy._modules)
         extractor = modules["mlp_extractor"]
-        if not _plain_extractor(extractor):
+        if not plain_mlp_extractor(extractor):
             return None
         nets = cast(dict[str, nn.Module], extractor._modules)
         actor: tuple[nn.Module, ...] = (nets["policy_net"], modules["action_net"])
