@@ -12,16 +12,14 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
-from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_meta import RL2
 from sb3_meta.common import native
-from sb3_meta.common.envs.bandit import HiddenArmBanditEnv
 from sb3_meta.common.native import Kernel
-from sb3_meta.common.wrappers import TrialWrapper
 from sb3_meta.rl2 import evaluation, native_lstm
 from sb3_meta.rl2.buffers import sequence_layout
 from sb3_meta.rl2.policies import MlpLstmPolicy, lstm_over_layout
+from tests.sb3_meta.test_rl2_fast import bandit_trials
 
 
 def sequences(n_rows: int, n_seq: int, seed: int) -> np.ndarray:
@@ -276,10 +274,6 @@ def test_the_compiled_collection_step_needs_a_shared_lstm_and_plain_heads() -> N
     layer_norm.mlp_extractor.policy_net.append(th.nn.LayerNorm(8))
     assert layer_norm._step_plan(obs, states) is None
     assert shared_policy(spaces.Discrete(3))._step_plan(obs.double(), states) is None
-
-
-def bandit_trials(n_envs: int) -> Any:
-    return make_vec_env(lambda: TrialWrapper(HiddenArmBanditEnv(pulls_per_episode=3), 3), n_envs=n_envs, seed=0)
 
 
 def reference_log_probs(model: RL2, state: dict[str, th.Tensor], rollout: dict[str, np.ndarray]) -> th.Tensor:
