@@ -13,10 +13,12 @@ envs, built afresh per run with the same seed:
 
 Each run times a whole ``learn()`` (rollouts and updates, no evaluation) and reports env steps per CPU-second
 of the process (``time.process_time``: on a loaded machine it counts the time this process ran, not the time
-it waited) and per wall-clock second. Runs alternate between the learners, ``--repeats`` times, and the medians
-are compared, in one process. ``--config experiment`` is the paper experiment's RL² configuration
-(32 envs x 256 steps, batch 2,048, LSTM 64, 2 epochs, on KrazyWorld-v0) as it was when the speed issue measured
-it; the experiment now runs RL2's own shape, 64 x 128 (``--rl2-shape 64 128`` gives RL2 that shape).
+it waited) and per wall-clock second, and the CPU microseconds per env step of its two parts: collection (env
+steps, the policy's steps, the buffer) and update (the PPO epochs). Runs alternate between the learners,
+``--repeats`` times, and the medians are compared, in one process. ``--config experiment`` is the paper
+experiment's RL² configuration (32 envs x 256 steps, batch 2,048, LSTM 64, 2 epochs, on KrazyWorld-v0) as it
+was when the speed issue measured it; the experiment now runs RL2's own shape, 64 x 128 (``--rl2-shape 64 128``
+gives RL2 that shape).
 
 ``--evaluation`` times RL²'s evaluation instead: ``--trials-per-task`` trials of each of the env's 64 held-out
 tasks (the experiment's 10 by default) in 64 trial envs, by the previous loop (batches of 64 trials, each
@@ -93,10 +95,28 @@ def _draw_one_task_at_a_time(venv: Any) -> None:
         env.unwrapped.prefetch = 1
 
 
+def _time_parts(model: Any, seconds: dict[str, float]) -> None:
+    """Add the CPU seconds of ``model``'s rollouts and updates to ``seconds["collection"]`` and
+    ``seconds["update"]`` (instance attributes over the methods that ``OnPolicyAlgorithm.learn`` calls)."""
+    for part, name in (("collection", "collect_rollouts"), ("update", "train")):
+        method = getattr(model, name)
+
+        def timed(*args: Any, _method: Any = method, _part: str = part, **kwargs: Any) -> Any:
+            start = time.process_time()
+            try:
+                return _method(*args, **kwargs)
+            finally:
+                seconds[_part] += time.process_time() - start
+
+        setattr(model, name, timed)
+
+
 def time_learn(
     learner: str, env_id: str, timesteps: int, episodes_per_trial: int, seed: int, vec_env: str, **hyper: Any
-) -> tuple[float, float]:
-    """Env steps per CPU-second and per wall-clock second of one ``learn(timesteps)`` of ``learner``."""
+) -> tuple[float, float, dict[str, float]]:
+    """Env steps per CPU-second and per wall-clock second of one ``learn(timesteps)`` of ``learner``, and the
+    CPU microseconds per env step of its two parts: ``collection`` (rollouts: env steps, the policy's steps, the
+    buffer) and ``update`` (the PPO epochs)."""
     venv = _trial_vec_env(env_id, hyper.pop("n_envs"), episodes_per_trial, seed, vec_env)
     if learner == "RecurrentPPO":
         model: RecurrentPPO = RecurrentPPO("MlpLstmPolicy", venv, seed=seed, **hyper)
@@ -114,9 +134,13 @@ def time_learn(
             seed=seed,
             **hyper,
         )
+    seconds = {"collection": 0.0, "update": 0.0}
+    _time_parts(model, seconds)
     cpu, wall = time.process_time(), time.perf_counter()
     model.learn(timesteps)
-    return model.num_timesteps / (time.process_time() - cpu), model.num_timesteps / (time.perf_counter() - wall)
+    cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+    steps = model.num_timesteps
+    return steps / cpu, steps / wall, {part: 1e6 * spent / steps for part, spent in seconds.items()}
 
 
 def run_benchmark(
@@ -162,18 +186,22 @@ def run_benchmark(
     )
     cpu_rates: dict[str, list[float]] = {name: [] for name in learners}
     wall_rates: dict[str, list[float]] = {name: [] for name in learners}
+    parts: dict[str, dict[str, list[float]]] = {name: {"collection": [], "update": []} for name in learners}
     for repeat in range(repeats):
         order = list(learners) if repeat % 2 == 0 else list(reversed(learners))
         for learner in order:
             settings = dict(hyper)
             if learner == "RL2" and rl2_shape is not None:
                 settings.update(n_envs=rl2_shape[0], n_steps=rl2_shape[1])
-            cpu, wall = time_learn(learner, env_id, timesteps, episodes_per_trial, seed, vec_env, **settings)
+            cpu, wall, micros = time_learn(learner, env_id, timesteps, episodes_per_trial, seed, vec_env, **settings)
             cpu_rates[learner].append(cpu)
             wall_rates[learner].append(wall)
+            for part, value in micros.items():
+                parts[learner][part].append(value)
             if verbose:
                 print(
-                    f"run {repeat + 1}/{repeats}  {learner:<15} {cpu:9.0f} env steps/CPU-s {wall:9.0f} env steps/s",
+                    f"run {repeat + 1}/{repeats}  {learner:<15} {cpu:9.0f} env steps/CPU-s {wall:9.0f} env steps/s"
+                    f"  (collection {micros['collection']:.1f} µs, update {micros['update']:.1f} µs per env step)",
                     flush=True,
                 )
     medians = {name: statistics.median(values) for name, values in cpu_rates.items()}
@@ -183,6 +211,11 @@ def run_benchmark(
         "wall_rates": wall_rates,
         "medians": medians,
         "wall_medians": {name: statistics.median(values) for name, values in wall_rates.items()},
+        # CPU microseconds per env step of each part, medians over the runs
+        "micros_per_step": {
+            name: {part: statistics.median(values) for part, values in by_part.items()}
+            for name, by_part in parts.items()
+        },
         "hyperparameters": {**hyper, "episodes_per_trial": episodes_per_trial, "timesteps": timesteps},
         "rl2_shape": rl2_shape,
     }
@@ -195,9 +228,15 @@ def run_benchmark(
         if rl2_shape is not None:
             print(f"RL2 with {rl2_shape[0]} envs x {rl2_shape[1]} steps")
         for name, rate in medians.items():
-            print(f"median {name:<15} {rate:9.0f} env steps/CPU-s")
+            micros = result["micros_per_step"][name]
+            print(
+                f"median {name:<15} {rate:9.0f} env steps/CPU-s: {1e6 / rate:.1f} µs per env step, of which "
+                f"collection {micros['collection']:.1f}, update {micros['update']:.1f}"
+            )
         for name, ratio in result.get("speedup", {}).items():
             print(f"RL2 / {name}: {ratio:.2f}x (ratio of medians)")
+        if "RecurrentPPO" in medians:  # the budget of the speed issue's target, to set beside RL2's parts above
+            print(f"15x RecurrentPPO: at most {1e6 / (15 * medians['RecurrentPPO']):.1f} µs per env step in all")
         if "minutes_per_25M" in result:
             print(f"RL2: 25M env steps in {result['minutes_per_25M']:.1f} CPU-minutes")
     return result

@@ -18,8 +18,12 @@ def test_benchmark_runs_at_tiny_size(capsys: pytest.CaptureFixture[str]) -> None
     medians = result["medians"]
     assert result["speedup"]["RecurrentPPO"] == pytest.approx(medians["RL2"] / medians["RecurrentPPO"])
     assert result["minutes_per_25M"] == pytest.approx(25e6 / medians["RL2"] / 60)
+    # the two parts are CPU time within the timed learn(): positive, and together at most all of it
+    for name, parts in result["micros_per_step"].items():
+        assert parts["collection"] > 0 and parts["update"] > 0
+        assert parts["collection"] + parts["update"] <= 1e6 / medians[name] * 1.001
     out = capsys.readouterr().out
-    assert "RL2 / RL2 (old path)" in out and "CPU-minutes" in out
+    assert "RL2 / RL2 (old path)" in out and "CPU-minutes" in out and "15x RecurrentPPO" in out
 
 
 def test_the_old_path_is_sb3_contribs_buffer() -> None:
