@@ -354,6 +354,13 @@ def stack_for_tasks(params: Parameters, n_tasks: int) -> Parameters:
     return {name: tensor.unsqueeze(0).expand(n_tasks, *tensor.shape) for name, tensor in params.items()}
 
 
+def multinomial_one(probs: th.Tensor, generator: th.Generator | None = None) -> th.Tensor:
+    """``th.multinomial(probs, 1, generator=generator)`` for probabilities ``[n, k]`` (rows that sum to 1), by
+    its own algorithm (ATen's one-sample path: q ~ Exp(1), the argmax of probs / q) without its validity checks,
+    which cost as much as the draw: the same picks ``[n, 1]``, the same generator state after (tested)."""
+    return (probs / th.empty_like(probs).exponential_(1, generator=generator)).argmax(-1, keepdim=True)
+
+
 class ActionDistribution:
     """Log-probability (summed over action dimensions), entropy and sampling as plain functions of the outputs
     of :class:`PolicyOutputs`, for ``Discrete``, ``MultiDiscrete``, ``MultiBinary`` and ``Box`` actions.
@@ -437,13 +444,7 @@ class ActionDistribution:
             return actions, self.log_prob(outputs, actions)
         logits = outputs["action"]
         flat = logits.reshape(-1, logits.shape[-1])
-        if deterministic:
-            picks = flat.argmax(-1, keepdim=True)
-        else:
-            # th.multinomial(probs, 1)'s own algorithm (ATen's one-sample path: q ~ Exp(1), argmax probs / q)
-            # without its validity checks, which cost as much as the draw: the same picks from the same generator
-            probs = th.softmax(flat, dim=-1)
-            picks = (probs / th.empty_like(probs).exponential_(1, generator=generator)).argmax(-1, keepdim=True)
+        picks = flat.argmax(-1, keepdim=True) if deterministic else multinomial_one(th.softmax(flat, dim=-1), generator)
         log_prob = th.log_softmax(flat, dim=-1).gather(-1, picks)
         return picks.reshape(logits.shape[:-1]), log_prob.reshape(logits.shape[:-1])
 

@@ -27,7 +27,7 @@ from stable_baselines3.common.distributions import CategoricalDistribution, Diag
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_meta.common.functional import plain_mlp_extractor
+from sb3_meta.common.functional import multinomial_one, plain_mlp_extractor
 from sb3_meta.rl2 import native_lstm
 from sb3_meta.rl2.buffers import SequenceLayout
 
@@ -191,8 +191,8 @@ class FastRecurrentPolicyMixin:
         """``forward(obs, lstm_states, episode_starts)`` (sampled actions) for one env step, fused.
 
         One LSTM update per LSTM, the heads (:func:`run_layers`), and the sampling done as SB3's distribution
-        objects do it (the same random draws: ``torch.multinomial`` on the softmax of the normalised logits, or
-        mean + std · standard normal), without building those objects. ``episode_starts=None`` means no
+        objects do it (the same random draws: ``torch.multinomial``'s algorithm on the softmax of the normalised
+        logits, or mean + std · standard normal), without building those objects. ``episode_starts=None`` means no
         sub-env starts an episode (the states are used as they are; the same floats as zeros). Only for
         :meth:`supports_fused_collection`.
 
@@ -293,7 +293,7 @@ class FastRecurrentPolicyMixin:
             # values (to float rounding: log-probabilities within ~1e-7) at a quarter of the cost
             logits = th.log_softmax(head, dim=-1)
             probs = logits.exp()
-            actions = probs.argmax(dim=-1, keepdim=True) if deterministic else th.multinomial(probs, 1, True)
+            actions = probs.argmax(dim=-1, keepdim=True) if deterministic else multinomial_one(probs)
             log_prob = logits.gather(-1, actions).squeeze(-1)
             actions = actions.squeeze(-1)
         else:

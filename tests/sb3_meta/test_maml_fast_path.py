@@ -192,6 +192,25 @@ def test_discrete_draws_equal_torch_multinomial_for_the_same_generator() -> None
     assert th.equal(ours.get_state(), reference.get_state())
 
 
+def test_multinomial_one_draws_as_torch_multinomial_from_the_global_generator() -> None:
+    """Without a generator (RL2's collection step): the same picks as ``th.multinomial(probs, 1, True)`` and the
+    global generator in the same state after, also for rows with zeros and one-hot rows."""
+    from sb3_meta.common.functional import multinomial_one
+
+    probs = th.softmax(4 * th.randn(128, 6, generator=th.Generator().manual_seed(9)), dim=-1)
+    probs[:8, :3] = 0.0
+    probs[8:12] = th.eye(6)[:4]
+    probs = probs / probs.sum(-1, keepdim=True)
+    for seed in range(5):
+        th.manual_seed(seed)
+        expected = th.multinomial(probs, 1, True)
+        state = th.get_rng_state()
+        th.manual_seed(seed)
+        picks = multinomial_one(probs)
+        assert th.equal(picks, expected) and th.equal(th.get_rng_state(), state)
+        assert (probs.gather(-1, picks) > 0).all()
+
+
 def test_rollout_episode_returns_equal_a_recomputation_from_its_rewards() -> None:
     """The sampling loop's episode bookkeeping: each task's returns, in the order the episodes ended, are the sums
     of its sub-envs' rewards between episode ends; a task without an ended episode counts its running mean."""
