@@ -27,7 +27,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from krazy_gym.core.dynamics import LayoutBatch, compile_tasks
+from krazy_gym.core.dynamics import LayoutBatch, compile_tasks, ice_runs
 from krazy_gym.core.plans import Plans, far_table, found, plan_search, plan_unit_moves
 from krazy_gym.core.task import KrazyTask
 from krazy_gym.core.tiles import CHESS_JUMPS, IDENTITY_MOVES, N_TILES, Tile
@@ -90,6 +90,12 @@ _IDENTITY = np.array(IDENTITY_MOVES, dtype=np.int64)
 _CHESS = np.array(CHESS_JUMPS, dtype=np.int64)
 
 
+def drawn_in(task: KrazyTask) -> tuple[TaskBatch, int] | None:
+    """The batch and row that ``task`` was built from by :meth:`TaskBatch.task`, else ``None``: a batched env
+    takes its compiled row from the batch, compiled once for all its tasks, instead of compiling the task."""
+    return task.__dict__.get("_drawn_in")
+
+
 def task_uniforms(config: BoardConfig) -> int:
     """How many uniform numbers in [0, 1) one task of ``config`` is drawn from."""
     return _ORDER + config.size * config.size
@@ -113,15 +119,23 @@ class TaskBatch:
         """The batch compiled for stepping."""
         return compile_tasks(self.boards, self.starts, self.palettes, self.moves)
 
+    @cached_property
+    def runs(self) -> np.ndarray:
+        """The :func:`~krazy_gym.core.dynamics.ice_runs` of :attr:`layouts` (what a batched env keeps besides)."""
+        return ice_runs(self.layouts.boards, self.layouts.offsets)
+
     def task(self, index: int) -> KrazyTask:
+        """Task ``index`` as a :class:`KrazyTask`, which remembers where it was drawn (:func:`drawn_in`)."""
         size = self.boards.shape[1]
         moves = self.moves[index].tolist()
-        return KrazyTask.trusted(
+        task = KrazyTask.trusted(
             self.boards[index],
             divmod(int(self.starts[index]), size),
             tuple(self.palettes[index].tolist()),
             tuple(map(tuple, moves)),
         )
+        task.__dict__["_drawn_in"] = (self, index)  # not a field: not compared, hashed, pickled nor copied
+        return task
 
     def tasks(self) -> list[KrazyTask]:
         return [self.task(index) for index in range(len(self))]

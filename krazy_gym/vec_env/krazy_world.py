@@ -11,13 +11,12 @@ from krazy_gym.core.dynamics import (
     Geometry,
     LayoutBatch,
     compile_task_list,
-    compile_tasks,
     geometry,
     ice_runs,
     step_many,
     visited_fraction,
 )
-from krazy_gym.core.generate import TaskBatch, generate_tasks, task_uniforms
+from krazy_gym.core.generate import TaskBatch, drawn_in, generate_tasks, task_uniforms
 from krazy_gym.core.observe import encode_global, encode_image, encode_local
 from krazy_gym.core.task import KrazyTask
 from krazy_gym.core.tiles import N_TILES, Tile
@@ -28,6 +27,33 @@ from krazy_gym.vec_env.base import TaskVecEnv
 def _fields(layouts: LayoutBatch) -> dict[str, np.ndarray]:
     """The arrays a loaded task keeps, by name: the :class:`LayoutBatch` fields and their :func:`ice_runs`."""
     return {**layouts._asdict(), "runs": ice_runs(layouts.boards, layouts.offsets)}
+
+
+def _batch_fields(batch: TaskBatch) -> dict[str, np.ndarray]:
+    """:func:`_fields` of a whole batch of drawn tasks, compiled once per batch."""
+    return {**batch.layouts._asdict(), "runs": batch.runs}
+
+
+def _task_fields(tasks: list[KrazyTask]) -> dict[str, np.ndarray]:
+    """:func:`_fields` of ``tasks``: their rows of the batches they were drawn in (compiled once per batch,
+    ~40x cheaper per task than compiling one), or compiled here if one of them was not drawn in a batch."""
+    groups: dict[int, tuple[TaskBatch, list[int], list[int]]] = {}  # by batch: the batch, its rows, their places
+    for place, task in enumerate(tasks):
+        source = drawn_in(task)
+        if source is None:
+            return _fields(compile_task_list(tasks))
+        batch, row = source
+        _, taken, places = groups.setdefault(id(batch), (batch, [], []))
+        taken.append(row)
+        places.append(place)
+    parts = [(_batch_fields(batch), np.array(taken), places) for batch, taken, places in groups.values()]
+    if len(parts) == 1:
+        return {name: array.take(parts[0][1], axis=0) for name, array in parts[0][0].items()}
+    order = np.argsort(np.concatenate([places for _, _, places in parts]), kind="stable")
+    return {
+        name: np.concatenate([fields[name].take(taken, axis=0) for fields, taken, _ in parts]).take(order, axis=0)
+        for name in parts[0][0]
+    }
 
 
 class KrazyWorldVecEnv(TaskVecEnv):
@@ -115,7 +141,7 @@ class KrazyWorldVecEnv(TaskVecEnv):
         config = envs[0].config
         refill, width = self.refill, task_uniforms(config)
         batch = generate_tasks(config, np.concatenate([env.np_random.random((refill, width)) for env in envs]))
-        fields = _fields(compile_tasks(batch.boards, batch.starts, batch.palettes, batch.moves))
+        fields = _batch_fields(batch)
         targets = np.array(indices)
         for name, array in self._ahead.items():
             values = fields[name]
@@ -182,7 +208,7 @@ class KrazyWorldVecEnv(TaskVecEnv):
                     self._slot_arrays[name][targets] = array.reshape(-1, *array.shape[2:]).take(rows, axis=0)
             if others:
                 targets = np.array([index for index, _ in others])
-                fields = _fields(compile_task_list([task for _, task in others]))
+                fields = _task_fields([task for _, task in others])
                 for name, array in self._slot_arrays.items():
                     array[targets] = fields[name]
         # take() gathers faster than fancy indexing does

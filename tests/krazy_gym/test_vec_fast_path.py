@@ -121,3 +121,39 @@ def test_ice_runs_count_the_ice_tiles_ahead_of_every_ice_cell():
         assert runs[env, cell, button] == length
         checked += length > 0
     assert checked > 10
+
+
+def test_drawn_tasks_load_their_batch_rows_as_compiling_them_would(monkeypatch):
+    """A task drawn in a batch brings the batch's compiled row (compiled once for the batch) to a batched env:
+    the same arrays as compiling the task, for tasks of one batch, of two, and beside a task drawn in none."""
+    import copy
+    import pickle
+
+    from krazy_gym.core.dynamics import compile_task_list
+    from krazy_gym.core.generate import drawn_in
+    from krazy_gym.vec_env import krazy_world
+
+    env = krazy_gym.make_vec_env("KrazyWorld-v0", n_envs=1, seed=4, **SLIPPERY).envs[0]
+    first, second = env.sample_tasks(5), env.draw_batch(7).tasks()
+    batch, row = drawn_in(first[3])
+    assert row == 3 and batch.task(3) == first[3] and drawn_in(second[6])[0] is not batch
+    plain = pickle.loads(pickle.dumps(first[2]))  # nor pickled nor copied: a task is its fields
+    assert plain == first[2] and drawn_in(plain) is None and drawn_in(copy.deepcopy(first[2])) is None
+    expected = {
+        "one batch": first,
+        "two batches": [second[3], first[0], second[6], first[4]],
+        "beside a task drawn in none": [first[1], plain],
+    }
+    compiled = {name: krazy_world._fields(compile_task_list(tasks)) for name, tasks in expected.items()}
+
+    def refuse(tasks):
+        raise AssertionError("tasks drawn in batches are not compiled one by one")
+
+    for name, tasks in expected.items():
+        if name != "beside a task drawn in none":
+            monkeypatch.setattr(krazy_world, "compile_task_list", refuse)
+        fields = krazy_world._task_fields(tasks)
+        monkeypatch.undo()
+        assert list(fields) == list(compiled[name]), name
+        for key, array in compiled[name].items():
+            assert fields[key].dtype == array.dtype and np.array_equal(fields[key], array), (name, key)
