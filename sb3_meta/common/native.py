@@ -19,8 +19,9 @@ import shutil
 import subprocess
 import tempfile
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import TypeVar
 
 import torch as th
 from torch import nn
@@ -31,8 +32,32 @@ FLAGS += ("-std=c++17", "-shared", "-fPIC")
 HEADERS: tuple[Path, ...] = (Path(__file__).with_name("native_math.h"),)
 #: the activation codes the kernels read after a linear layer (``activate`` in ``native_math.h``)
 ACTIVATIONS: dict[type[nn.Module], int] = {nn.Identity: 0, nn.Tanh: 1, nn.ReLU: 2}
+#: what :func:`fold_activations` keys each linear layer by
+Key = TypeVar("Key")
 #: ``SB3_META_NATIVE=0`` in the environment turns every compiled kernel off
 ENABLED: bool = os.environ.get("SB3_META_NATIVE", "1") != "0"
+
+
+def fold_activations(
+    layers: Iterable[tuple[Key | None, nn.Module]], allow_identity: bool
+) -> list[tuple[Key, int]] | None:
+    """A chain of layers as the kernels read it: each linear layer's key with the code (:data:`ACTIVATIONS`) of
+    the activation that follows it. ``layers`` holds ``(key, layer)`` pairs, the key ``None`` for every layer that
+    is not linear. ``None`` when the chain has no linear layer, a layer of another kind, an activation before the
+    first linear layer or right after another one, or an ``Identity`` unless ``allow_identity``."""
+    folded: list[tuple[Key, int]] = []
+    for key, layer in layers:
+        if key is not None:
+            folded.append((key, 0))
+            continue
+        code = ACTIVATIONS.get(type(layer))
+        if code is None or not folded or (code == 0 and not allow_identity):
+            return None
+        if code:
+            if folded[-1][1]:  # two activations in a row
+                return None
+            folded[-1] = (folded[-1][0], code)
+    return folded or None
 
 
 def _cpu_identity() -> str:

@@ -26,7 +26,7 @@ from stable_baselines3.common.preprocessing import preprocess_obs
 from torch import nn
 
 from sb3_meta.common.functional import Layer, Parameters, PolicyOutputs
-from sb3_meta.common.native import ACTIVATIONS, Kernel, address
+from sb3_meta.common.native import Kernel, address, fold_activations
 
 
 def _declare(library: ctypes.CDLL) -> None:
@@ -61,18 +61,11 @@ class ChainPlan:
 
 
 def _chain_plan(layers: list[Layer], adapted: Parameters | None, shared: Parameters) -> ChainPlan | None:
-    linears: list[tuple[str, nn.Linear, int]] = []
-    for prefix, layer in layers:
-        if prefix is not None:
-            linears.append((prefix, cast(nn.Linear, layer), 0))
-        elif type(layer) not in ACTIVATIONS or not linears:
-            return None
-        elif ACTIVATIONS[type(layer)]:
-            if linears[-1][2]:  # two activations in a row
-                return None
-            linears[-1] = (*linears[-1][:2], ACTIVATIONS[type(layer)])
-    if not linears:
+    keyed = ((None if prefix is None else (prefix, cast(nn.Linear, layer)), layer) for prefix, layer in layers)
+    folded = fold_activations(keyed, allow_identity=True)
+    if folded is None:
         return None
+    linears = [(prefix, linear, activation) for (prefix, linear), activation in folded]
     dims, activations, tensors = [linears[0][1].in_features], [], []
     weights, weight_strides, biases, bias_strides = [], [], [], []
     for prefix, linear, activation in linears:

@@ -24,7 +24,7 @@ from typing import Any, cast
 import torch as th
 from torch import nn
 
-from sb3_meta.common.native import ACTIVATIONS, Kernel, address
+from sb3_meta.common.native import Kernel, address, fold_activations
 
 
 def _declare(library: ctypes.CDLL) -> None:
@@ -222,20 +222,11 @@ def packed_lstm(
 
 def head_layers(modules: Sequence[nn.Module]) -> list[tuple[nn.Linear, int]] | None:
     """The ``Linear`` layers of a chain of modules (each a ``Linear`` or a ``Sequential``), each with the code of
-    the activation that follows it (:data:`~sb3_meta.common.native.ACTIVATIONS`: 0 none, 1 ``Tanh``, 2
+    the activation that follows it (:func:`~sb3_meta.common.native.fold_activations`: 0 none, 1 ``Tanh``, 2
     ``ReLU``); ``None`` if the chain has other layers (``Identity`` included)."""
-    layers: list[list[Any]] = []
-    for module in modules:
-        for layer in module if type(module) is nn.Sequential else (module,):
-            kind = type(layer)
-            code = ACTIVATIONS.get(kind, 0)
-            if kind is nn.Linear:
-                layers.append([layer, 0])
-            elif code and layers and layers[-1][1] == 0:
-                layers[-1][1] = code
-            else:
-                return None
-    return [(layer, code) for layer, code in layers] if layers else None
+    layers = (layer for module in modules for layer in (module if type(module) is nn.Sequential else (module,)))
+    keyed = ((cast(nn.Linear, layer) if type(layer) is nn.Linear else None, layer) for layer in layers)
+    return fold_activations(keyed, allow_identity=False)
 
 
 def _layers(chains: tuple[tuple[nn.Module, ...], ...]) -> tuple[nn.Module, ...]:

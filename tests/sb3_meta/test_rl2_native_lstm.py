@@ -352,3 +352,24 @@ def test_compiled_collection_step_of_an_lstm_without_biases() -> None:
 def plan_modules(policy: MlpLstmPolicy) -> tuple[Any, ...]:
     actor = (policy.mlp_extractor.policy_net, policy.action_net)
     return policy.lstm_actor, actor, (policy.mlp_extractor.value_net, policy.value_net)
+
+
+def test_both_kernels_read_a_chain_of_layers_the_same_way() -> None:
+    """``fold_activations`` (both kernels' Python sides): each linear layer with the activation after it; refused:
+    an activation first or twice in a row, another kind of layer, no linear layer, and ``Identity`` where the
+    caller does not allow it (RL2's heads: ``head_layers``) while the MAML family's chains skip it."""
+    first, second = th.nn.Linear(3, 4), th.nn.Linear(4, 2)
+    tanh, relu, identity = th.nn.Tanh(), th.nn.ReLU(), th.nn.Identity()
+
+    def fold(*layers: th.nn.Module, allow_identity: bool = True) -> list[tuple[th.nn.Module, int]] | None:
+        keyed = [(layer if isinstance(layer, th.nn.Linear) else None, layer) for layer in layers]
+        return native.fold_activations(keyed, allow_identity)
+
+    assert fold(first, tanh, second) == [(first, 1), (second, 0)]
+    assert fold(first, relu, second, tanh) == [(first, 2), (second, 1)]
+    assert fold(first, identity, second, tanh) == [(first, 0), (second, 1)]
+    assert fold(first, identity, second, allow_identity=False) is None
+    for refused in ((tanh, first), (first, tanh, relu), (first, th.nn.Dropout(), second), (tanh,), ()):
+        assert fold(*refused) is None, refused
+    assert native_lstm.head_layers((th.nn.Sequential(first, tanh), second)) == [(first, 1), (second, 0)]
+    assert native_lstm.head_layers((th.nn.Sequential(first, identity), second)) is None
