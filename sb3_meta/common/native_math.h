@@ -66,10 +66,64 @@ inline void activate(int kind, int64_t n, float* __restrict__ y) {
 // has), and its unaligned load.
 typedef float Floats8 __attribute__((vector_size(8 * sizeof(float))));
 
+constexpr int kLanes = 8;  // the floats of one Floats8
+
 inline Floats8 load8(const float* p) {
     Floats8 v;
     std::memcpy(&v, p, sizeof v);
     return v;
+}
+
+// The non-zeros of x [n]: their positions into index and values into value (each with room for n), without a
+// branch per input; returns how many there are.
+inline int gather_nonzeros(int n, const float* __restrict__ x, int* __restrict__ index, float* __restrict__ value) {
+    int count = 0;
+    for (int k = 0; k < n; ++k) {
+        index[count] = k;
+        value[count] = x[k];
+        count += x[k] != 0.0f;
+    }
+    return count;
+}
+
+// y [n_out] = bias (zeros if null) + sum over the inputs (index[j], value[j]) of value[j] * w_t[index[j], :], w_t
+// [in, n_out] row-major: a linear layer on the non-zero inputs only (both kernels' sparse input products), each
+// output summed in the order of the inputs. Four vectors of outputs at a time, so that the four additions of an
+// input are independent (the loop is not bound by one addition's latency).
+inline void sparse_affine(int n_inputs, const int* __restrict__ index, const float* __restrict__ value, int n_out,
+                          const float* __restrict__ w_t, const float* __restrict__ bias, float* __restrict__ y) {
+    int q0 = 0;
+    for (; q0 + 4 * kLanes <= n_out; q0 += 4 * kLanes) {
+        Floats8 a0{}, a1{}, a2{}, a3{};
+        if (bias != nullptr) {
+            a0 = load8(bias + q0), a1 = load8(bias + q0 + kLanes);
+            a2 = load8(bias + q0 + 2 * kLanes), a3 = load8(bias + q0 + 3 * kLanes);
+        }
+        for (int j = 0; j < n_inputs; ++j) {
+            const float v = value[j];
+            const float* w = w_t + static_cast<size_t>(index[j]) * n_out + q0;
+            a0 += v * load8(w), a1 += v * load8(w + kLanes);
+            a2 += v * load8(w + 2 * kLanes), a3 += v * load8(w + 3 * kLanes);
+        }
+        std::memcpy(y + q0, &a0, sizeof a0), std::memcpy(y + q0 + 8, &a1, sizeof a1);
+        std::memcpy(y + q0 + 2 * kLanes, &a2, sizeof a2), std::memcpy(y + q0 + 3 * kLanes, &a3, sizeof a3);
+    }
+    for (; q0 + kLanes <= n_out; q0 += kLanes) {
+        Floats8 acc = bias != nullptr ? load8(bias + q0) : Floats8{};
+        for (int j = 0; j < n_inputs; ++j) acc += value[j] * load8(w_t + static_cast<size_t>(index[j]) * n_out + q0);
+        std::memcpy(y + q0, &acc, sizeof acc);
+    }
+    if (q0 < n_out) {  // fewer than a block of outputs left (an action head): one partial accumulator each
+        float acc[kLanes];
+        const int rest = n_out - q0;
+        for (int q = 0; q < rest; ++q) acc[q] = bias != nullptr ? bias[q0 + q] : 0.0f;
+        for (int j = 0; j < n_inputs; ++j) {
+            const float v = value[j];
+            const float* w = w_t + static_cast<size_t>(index[j]) * n_out + q0;
+            for (int q = 0; q < rest; ++q) acc[q] += v * w[q];
+        }
+        for (int q = 0; q < rest; ++q) y[q0 + q] = acc[q];
+    }
 }
 
 }  // namespace sb3_meta

@@ -94,8 +94,8 @@ std::vector<float> packed_rows(int n_rows, int in_dim, const int64_t* rows, cons
 }
 
 // Z[p] = W_ih x[rows[p]] for every packed position p, skipping the zeros of x (w_t: W_ih transposed,
-// [in, 4H]) or, when x is dense, one matrix product over the gathered rows. The sparse sum keeps 64 outputs
-// in registers while it adds the non-zero inputs' weight rows, so Z is written once.
+// [in, 4H]: sb3_meta::sparse_affine, outputs held in registers while the non-zero inputs' weight rows are added,
+// so Z is written once) or, when x is dense, one matrix product over the gathered rows.
 void project(int n_rows, int in_dim, int g4, const int64_t* rows, const float* x, const float* w_ih,
              const float* w_t, bool dense, float* z) {
     if (dense) {
@@ -108,27 +108,8 @@ void project(int n_rows, int in_dim, int g4, const int64_t* rows, const float* x
     for (int p = 0; p < n_rows; ++p) {
         float* zp = z + static_cast<size_t>(p) * g4;
         const float* xr = x + rows[p] * in_dim;
-        int count = 0;
-        for (int k = 0; k < in_dim; ++k) {  // the non-zeros, without a branch per input
-            index[count] = k;
-            value[count] = xr[k];
-            count += xr[k] != 0.0f;
-        }
-        int q0 = 0;
-        for (; q0 + 64 <= g4; q0 += 64) {
-            sb3_meta::Floats8 acc[8] = {};
-            for (int e = 0; e < count; ++e) {
-                const float* w = w_t + static_cast<size_t>(index[e]) * g4 + q0;
-                const float v = value[e];
-                for (int i = 0; i < 8; ++i) acc[i] += v * sb3_meta::load8(w + 8 * i);
-            }
-            std::memcpy(zp + q0, acc, sizeof acc);
-        }
-        for (int q = q0; q < g4; ++q) {
-            float sum = 0.0f;
-            for (int e = 0; e < count; ++e) sum += value[e] * w_t[static_cast<size_t>(index[e]) * g4 + q];
-            zp[q] = sum;
-        }
+        const int count = sb3_meta::gather_nonzeros(in_dim, xr, index.data(), value.data());
+        sb3_meta::sparse_affine(count, index.data(), value.data(), g4, w_t, nullptr, zp);
     }
 }
 
@@ -138,8 +119,9 @@ extern "C" {
 
 // Forward. w_ih_t is W_ih transposed, [in, 4H] (the sparse projection reads it). acts [n_rows, 4H] receives
 // the gate activations (i, f, g, o after their nonlinearities); cs, tcs, hs [n_rows, H] the cell states, their
-// tanh and the outputs, packed; out [n_rows, H] the outputs in minibatch row order. bias [4H] is b_ih + b_hh (zeros for an LSTM without biases). *dense receives whether
-// the input was treated as dense (the backward takes it).
+// tanh and the outputs, packed; out [n_rows, H] the outputs in minibatch row order. bias [4H] is b_ih + b_hh
+// (zeros for an LSTM without biases). *dense receives whether the input was treated as dense (the backward takes
+// it).
 void packed_lstm_forward(int n_rows, int in_dim, int hidden, int n_steps, const int64_t* alive, const int64_t* rows,
                          const float* x, const float* h0, const float* c0, const float* w_ih, const float* w_ih_t,
                          const float* w_hh, const float* bias, int* dense_out, float* acts, float* cs, float* tcs,
